@@ -1,0 +1,120 @@
+"""Target allocation each step (Eqs. 12-13): AUVs to damaged nodes, one to one.
+
+Each AUV gets at most one damaged node and each node at most one AUV, maximising the summed
+repair priority (Eq. 2). The problem is a rectangular linear assignment; as many pairs as
+possible are made (min(free AUVs, free damaged nodes)), then the priority sum is maximised.
+
+An allocator maps priorities ``[B, N, M]`` and a feasibility mask ``[B, N, M]`` to targets
+``[B, N]`` (node index, or -1 for none). Allocators are registered by name; the optimisation
+baselines add theirs with ``register_allocator``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numba import njit, prange
+from scipy.optimize import linear_sum_assignment
+
+Allocator = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+NO_TARGET = -1
+
+
+@njit(cache=True, inline="always")
+def _greedy_world(priority, feasible, targets, auv_taken, node_taken, b: int) -> None:
+    n_auvs, n_nodes = priority.shape[1], priority.shape[2]
+    auv_taken[b, :] = False
+    node_taken[b, :] = False
+    for _ in range(n_auvs):
+        best_value = -np.inf
+        best_auv = -1
+        best_node = -1
+        for j in range(n_auvs):
+            if auv_taken[b, j]:
+                continue
+            for m in range(n_nodes):
+                if feasible[b, j, m] and not node_taken[b, m] and priority[b, j, m] > best_value:
+                    best_value = priority[b, j, m]
+                    best_auv = j
+                    best_node = m
+        if best_auv < 0:
+            return
+        targets[b, best_auv] = best_node
+        auv_taken[b, best_auv] = True
+        node_taken[b, best_node] = True
+
+
+@njit(cache=True)
+def _greedy_serial(priority, feasible, targets, auv_taken, node_taken) -> None:
+    for b in range(priority.shape[0]):
+        _greedy_world(priority, feasible, targets, auv_taken, node_taken, b)
+
+
+@njit(cache=True, parallel=True)
+def _greedy_parallel(priority, feasible, targets, auv_taken, node_taken) -> None:
+    for b in prange(priority.shape[0]):
+        _greedy_world(priority, feasible, targets, auv_taken, node_taken, b)
+
+
+def greedy_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Repeatedly take the highest-priority remaining (AUV, node) pair, in every world.
+
+    Ties go to the lowest AUV index, then the lowest node index.
+    """
+    batch, n_auvs, n_nodes = priority.shape
+    targets = np.full((batch, n_auvs), NO_TARGET, dtype=np.int64)
+    auv_taken = np.empty((batch, n_auvs), dtype=np.bool_)
+    node_taken = np.empty((batch, n_nodes), dtype=np.bool_)
+    kernel = _greedy_parallel if batch >= 64 else _greedy_serial
+    kernel(priority, feasible, targets, auv_taken, node_taken)
+    return targets
+
+
+def exact_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Optimal assignment per world by scipy's ``linear_sum_assignment`` (maximise)."""
+    batch, n_auvs, _ = priority.shape
+    targets = np.full((batch, n_auvs), NO_TARGET, dtype=np.int64)
+    for w in range(batch):
+        rows = np.flatnonzero(feasible[w].any(axis=1))
+        cols = np.flatnonzero(feasible[w].any(axis=0))
+        if rows.size == 0 or cols.size == 0:
+            continue
+        sub_feasible = feasible[w][np.ix_(rows, cols)]
+        sub = priority[w][np.ix_(rows, cols)]
+        # Infeasible pairs inside the sub-matrix get a priority far below any feasible one, so
+        # they are chosen only where no feasible completion exists, and are then dropped.
+        spread = float(np.abs(sub[sub_feasible]).max()) + 1.0
+        penalty = -(10.0 * spread * max(rows.size, cols.size) + 1e6)
+        r, c = linear_sum_assignment(np.where(sub_feasible, sub, penalty), maximize=True)
+        keep = sub_feasible[r, c]
+        targets[w, rows[r[keep]]] = cols[c[keep]]
+    return targets
+
+
+_ALLOCATORS: dict[str, Allocator] = {
+    "greedy": greedy_allocation,
+    "exact": exact_allocation,
+}
+
+
+def register_allocator(name: str, allocator: Allocator) -> None:
+    """Make an allocator selectable by name (the solvers package registers its own)."""
+    _ALLOCATORS[name] = allocator
+
+
+def get_allocator(name: str) -> Allocator:
+    try:
+        return _ALLOCATORS[name]
+    except KeyError:
+        known = ", ".join(sorted(_ALLOCATORS))
+        raise KeyError(f"unknown allocator '{name}' (known: {known})") from None
+
+
+def assignment_value(priority: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Summed priority of an assignment, per world: [B]."""
+    batch, n_auvs, _ = priority.shape
+    assigned = targets >= 0
+    picked = np.take_along_axis(priority, np.maximum(targets, 0)[..., None], axis=2)[..., 0]
+    return np.where(assigned, picked, 0.0).sum(axis=1)

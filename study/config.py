@@ -1,0 +1,391 @@
+"""Scenario configuration: typed, validated, loadable from TOML, overridable field by field.
+
+A scenario is everything that defines one node-repair world: the region, the nodes (Eqs. 1-2),
+the AUVs and their energy model (Eqs. 3-8), the ocean current, the reward weights (Eqs. 15-19)
+and the net-profit factors (Eq. 10). Two presets ship with the package (``calm`` and
+``turbulent``, in ``study/scenarios/``); any field can be overridden.
+
+Every bad value fails at load with a single line that names the field and, for numbers, the
+allowed range -- never deep inside a run. ``ConfigError`` carries that line.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import annotated_types
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+PRESET_DIR = Path(__file__).parent / "scenarios"
+
+
+class ConfigError(ValueError):
+    """A configuration could not be loaded; the message is one line naming what is wrong."""
+
+
+class _Strict(BaseModel):
+    # Unknown keys are errors (a typo must not silently fall back to a default), and a loaded
+    # config is immutable so one object can be shared by every world that uses it.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class NodeConfig(_Strict):
+    """Sensor nodes: data storage, transmission, damage and repair (Eqs. 1-2, Sec. II-B)."""
+
+    storage_max: float = Field(5000.0, gt=0, le=1e9, description="θ_max, data units")
+    initial_backlog_max: float = Field(
+        0.5, ge=0, le=1, description="initial backlog drawn from U[0, this]·θ_max"
+    )
+    arrival_rate_min: float = Field(3.0, ge=0, le=1e6, description="data arrivals, units/s")
+    arrival_rate_max: float = Field(12.0, ge=0, le=1e6, description="data arrivals, units/s")
+    transmission_rate_max: float = Field(15.0, gt=0, le=1e6, description="ℓ_max, units/s")
+    damaged_fraction: float = Field(
+        0.4, ge=0, le=1, description="fraction of nodes damaged at reset (at least one if > 0)"
+    )
+    failure_rate_per_s: float = Field(
+        3e-4, ge=0, le=1, description="hazard of a healthy node failing during the episode, 1/s"
+    )
+    severity_min: float = Field(
+        0.0, ge=0, le=1, description="a damaged node keeps U[min, max]·ℓ_max of its rate"
+    )
+    severity_max: float = Field(0.3, ge=0, le=1)
+    epsilon: float = Field(50.0, gt=0, le=1e9, description="ε of Eq. 2, data units")
+    epsilon_prime: float = Field(0.5, gt=0, le=1e6, description="ε' of Eq. 2, units/s")
+    xi: float = Field(0.005, ge=0, le=1e3, description="ξ of Eq. 2, priority per metre")
+    repair_radius_m: float = Field(6.0, gt=0, le=1000)
+    repair_time_s: float = Field(20.0, ge=0, le=1e5)
+    placement_margin_m: float = Field(10.0, ge=0, le=1e4, description="nodes keep off the border")
+
+    @model_validator(mode="after")
+    def _ordered_ranges(self) -> NodeConfig:
+        if self.arrival_rate_min > self.arrival_rate_max:
+            raise ValueError("nodes.arrival_rate_min must be <= nodes.arrival_rate_max")
+        if self.severity_min > self.severity_max:
+            raise ValueError("nodes.severity_min must be <= nodes.severity_max")
+        return self
+
+
+class AUVConfig(_Strict):
+    """AUV kinematics and safety (action mapping follows the authors' related code)."""
+
+    speed_min_mps: float = Field(0.0, ge=0, le=20, description="commanded ground speed at a0=-1")
+    speed_max_mps: float = Field(2.0, gt=0, le=20, description="commanded ground speed at a0=+1")
+    thrust_limit_mps: float = Field(
+        2.5, gt=0, le=20, description="cap on the through-water speed ‖u − V_c(x)‖"
+    )
+    collision_distance_m: float = Field(5.0, gt=0, le=1000)
+    safety_distance_m: float = Field(10.0, gt=0, le=1000, description="d_s of Eq. 17")
+    border_margin_m: float = Field(5.0, ge=0, le=1000, description="border flag distance")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AUVConfig:
+        if self.speed_min_mps > self.speed_max_mps:
+            raise ValueError("auv.speed_min_mps must be <= auv.speed_max_mps")
+        if self.collision_distance_m > self.safety_distance_m:
+            raise ValueError("auv.collision_distance_m must be <= auv.safety_distance_m")
+        return self
+
+
+class EnergyConfig(_Strict):
+    """Hydrodynamic drag energy (Eqs. 3-8); REMUS-100-class defaults (domain notes §3)."""
+
+    water_density: float = Field(1025.0, gt=0, le=2000, description="ρ_s, kg/m³")
+    drag_coefficient: float = Field(0.42, gt=0, le=10, description="Ψ_d")
+    frontal_area_m2: float = Field(0.0284, gt=0, le=100, description="S_a")
+    efficiency: float = Field(0.5, gt=0, le=1, description="ϑ = ζ, electrical conversion")
+    hotel_power_w: float = Field(0.0, ge=0, le=1e5, description="constant on-board load")
+    drag_law: Literal["physical", "seed_literal"] = Field(
+        "physical",
+        description="physical: P = ½ρC_dS‖v‖³/η; seed_literal: Eqs. 5/7 as printed, ∝ ‖v‖⁴",
+    )
+
+
+class VortexConfig(_Strict):
+    """One Lamb-Oseen vortex (domain notes §4)."""
+
+    x_m: float = Field(ge=-1e5, le=1e5)
+    y_m: float = Field(ge=-1e5, le=1e5)
+    circulation_m2ps: float = Field(ge=-1e5, le=1e5, description="Γ, positive anticlockwise")
+    core_radius_m: float = Field(gt=0, le=1e5, description="ϱ")
+
+
+class CurrentConfig(_Strict):
+    """Ocean current: a uniform background plus superposed Lamb-Oseen vortices."""
+
+    background_mps: tuple[float, float] = (0.0, 0.0)
+    vortices: tuple[VortexConfig, ...] = ()
+
+
+class RewardConfig(_Strict):
+    """Weights and normalisation of the reward terms R1-R4 (Eqs. 15-19)."""
+
+    energy_weight: float = Field(2.0, ge=0, le=1e6, description="Eq. 15 (the seed's 2)")
+    repair_weight: float = Field(5.0, ge=0, le=1e6, description="Eq. 16 (the seed's 5)")
+    collision_weight: float = Field(2.0, ge=0, le=1e6, description="Eq. 17 (the seed's 2)")
+    priority_weight: float = Field(1.0, ge=0, le=1e6, description="Eq. 18 (the seed's 1)")
+    energy_scale_j: float = Field(
+        100.0, gt=0, le=1e9, description="R1 uses energy / this (≈ one cruise step at 2 m/s)"
+    )
+    priority_offset_m: float = Field(1.0, gt=0, le=1e4, description="o of Eq. 18")
+    priority_radius_m: float = Field(30.0, gt=0, le=1e5, description="d_r of Eq. 18")
+    repair_term: Literal["level", "increment"] = Field(
+        "level", description="R2 from the repair rate μ(t) itself, or from its change this step"
+    )
+
+
+class ProfitConfig(_Strict):
+    """Contribution factors of the net profit (Eq. 10)."""
+
+    delta: float = Field(100.0, ge=0, le=1e9, description="δ, per unit of repair rate")
+    sigma: float = Field(5.0, ge=0, le=1e9, description="σ, per collision")
+    omega_per_kj: float = Field(0.1, ge=0, le=1e9, description="ω, per kJ of energy")
+
+
+class ScenarioConfig(_Strict):
+    """One node-repair world. Lengths in metres, times in seconds, energy in joules."""
+
+    name: str = "custom"
+    description: str = ""
+    n_auvs: int = Field(2, ge=1, le=10, description="N")
+    n_nodes: int = Field(30, ge=1, le=500, description="M")
+    width_m: float = Field(200.0, ge=10, le=1e5)
+    height_m: float = Field(200.0, ge=10, le=1e5)
+    dt_s: float = Field(1.0, gt=0, le=60)
+    max_steps: int = Field(1000, ge=1, le=1_000_000)
+    allocator: Literal["greedy", "exact"] = Field(
+        "greedy", description="target allocation of Eqs. 12-13 (exact: scipy, per world)"
+    )
+    nodes: NodeConfig = NodeConfig()
+    auv: AUVConfig = AUVConfig()
+    energy: EnergyConfig = EnergyConfig()
+    current: CurrentConfig = CurrentConfig()
+    reward: RewardConfig = RewardConfig()
+    profit: ProfitConfig = ProfitConfig()
+
+    @model_validator(mode="after")
+    def _fits_region(self) -> ScenarioConfig:
+        margin = self.nodes.placement_margin_m
+        if 2 * margin >= min(self.width_m, self.height_m):
+            raise ValueError("nodes.placement_margin_m leaves no room for nodes in the region")
+        return self
+
+    @property
+    def diagonal_m(self) -> float:
+        return math.hypot(self.width_m, self.height_m)
+
+    @property
+    def n_damaged_at_reset(self) -> int:
+        fraction = self.nodes.damaged_fraction
+        if fraction == 0:
+            return 0
+        return min(self.n_nodes, max(1, round(fraction * self.n_nodes)))
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: invalid TOML: {err}") from None
+
+
+def _deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _deep_merge(dict(merged[key]), value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _nest(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Turn ``{"nodes.repair_time_s": 5}`` or ``{"nodes__repair_time_s": 5}`` into nested dicts."""
+    nested: dict[str, Any] = {}
+    for key, value in overrides.items():
+        parts = key.replace("__", ".").split(".")
+        nested = _deep_merge(nested, _build_nested(parts, value))
+    return nested
+
+
+def _build_nested(parts: list[str], value: Any) -> dict[str, Any]:
+    if len(parts) == 1:
+        return {parts[0]: value}
+    return {parts[0]: _build_nested(parts[1:], value)}
+
+
+def _constraint_text(model: type[BaseModel], loc: tuple[str | int, ...]) -> str:
+    """Describe the allowed range of the field at ``loc``, e.g. ``1 <= n_auvs <= 10``."""
+    current: Any = model
+    field = None
+    for part in loc:
+        if not (isinstance(current, type) and issubclass(current, BaseModel)):
+            return ""
+        if not isinstance(part, str) or part not in current.model_fields:
+            return ""
+        field = current.model_fields[part]
+        annotation = field.annotation
+        # Descend into nested models and into tuples of models (vortices).
+        args = getattr(annotation, "__args__", ()) or ()
+        nested = [a for a in (annotation, *args) if isinstance(a, type) and issubclass(a, BaseModel)]
+        current = nested[0] if nested else annotation
+    if field is None:
+        return ""
+    low = high = None
+    low_op = high_op = ""
+    for meta in field.metadata:
+        if isinstance(meta, annotated_types.Ge):
+            low, low_op = meta.ge, "<="
+        elif isinstance(meta, annotated_types.Gt):
+            low, low_op = meta.gt, "<"
+        elif isinstance(meta, annotated_types.Le):
+            high, high_op = meta.le, "<="
+        elif isinstance(meta, annotated_types.Lt):
+            high, high_op = meta.lt, "<"
+    name = str(loc[-1])
+    if low is not None and high is not None:
+        return f"allowed range {low} {low_op} {name} {high_op} {high}"
+    if low is not None:
+        return f"allowed range {name} {'>=' if low_op == '<=' else '>'} {low}"
+    if high is not None:
+        return f"allowed range {name} {high_op} {high}"
+    return ""
+
+
+def _one_line(err: ValidationError, source: str, model: type[BaseModel]) -> str:
+    """The first problem of a validation error as one line naming the field."""
+    first = err.errors()[0]
+    loc = tuple(first["loc"])
+    field = ".".join(str(p) for p in loc) or "(config)"
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        parent = loc[:-1]
+        allowed = _allowed_keys(model, parent)
+        return f"{source}: unknown key '{field}' (allowed keys: {', '.join(allowed)})"
+    message = first["msg"].removeprefix("Value error, ")
+    if not loc:
+        return f"{source}: {message}"
+    value = first.get("input")
+    shown = f" = {value!r}" if not isinstance(value, (dict, list)) else ""
+    allowed = _constraint_text(model, loc)
+    suffix = f" ({allowed})" if allowed else ""
+    return f"{source}: {field}{shown}: {message}{suffix}"
+
+
+def _allowed_keys(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[str]:
+    current: Any = model
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        field = current.model_fields.get(part)
+        if field is None:
+            return []
+        annotation = field.annotation
+        args = getattr(annotation, "__args__", ()) or ()
+        nested = [a for a in (annotation, *args) if isinstance(a, type) and issubclass(a, BaseModel)]
+        if not nested:
+            return []
+        current = nested[0]
+    return sorted(current.model_fields)
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> ScenarioConfig:
+    """Validate a plain mapping as a scenario; raise ``ConfigError`` with one line on failure."""
+    try:
+        return ScenarioConfig.model_validate(dict(data))
+    except ValidationError as err:
+        raise ConfigError(_one_line(err, source, ScenarioConfig)) from None
+
+
+def load_scenario(
+    scenario: str | Path | ScenarioConfig = "calm", **overrides: Any
+) -> ScenarioConfig:
+    """Load a scenario from a preset name, a TOML path or a config object, then apply overrides.
+
+    Overrides are field names (``n_auvs=3``), nested mappings (``energy={"efficiency": 0.6}``)
+    or dotted/double-underscore paths (``**{"nodes.repair_time_s": 5}``, ``nodes__xi=0.01``).
+    """
+    if isinstance(scenario, ScenarioConfig):
+        base = scenario.model_dump()
+        source = scenario.name
+    else:
+        text = str(scenario)
+        if text in preset_names():
+            path = PRESET_DIR / f"{text}.toml"
+        elif text.endswith(".toml") or Path(text).exists():
+            path = Path(text)
+        else:
+            raise ConfigError(
+                f"unknown scenario '{text}': give a preset ({', '.join(preset_names())}) "
+                "or a path to a .toml file"
+            )
+        base = _read_toml(path)
+        source = str(path) if path.parent != PRESET_DIR else text
+    merged = _deep_merge(base, _nest(overrides)) if overrides else base
+    return scenario_from_dict(merged, source)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse a CLI ``key=value`` override; the value is read as TOML (numbers, strings, lists)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' must look like key=value")
+    key, raw = (part.strip() for part in text.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word such as exact or seed_literal
+    return key, value
+
+
+def scenario_to_toml(config: ScenarioConfig) -> str:
+    """Write a config back as TOML (used to store the config beside every output)."""
+    return _to_toml(config.model_dump(mode="json"))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
+        return f'"{escaped}"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def _to_toml(data: Mapping[str, Any], prefix: str = "") -> str:
+    scalars = []
+    tables = []
+    arrays_of_tables = []
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            tables.append((key, value))
+        elif isinstance(value, (list, tuple)) and value and isinstance(value[0], Mapping):
+            arrays_of_tables.append((key, value))
+        else:
+            scalars.append(f"{key} = {_toml_value(value)}")
+    out = "\n".join(scalars) + ("\n" if scalars else "")
+    for key, value in tables:
+        name = f"{prefix}{key}"
+        out += f"\n[{name}]\n" + _to_toml(value, f"{name}.")
+    for key, items in arrays_of_tables:
+        name = f"{prefix}{key}"
+        for item in items:
+            out += f"\n[[{name}]]\n" + _to_toml(item, f"{name}.")
+    return out

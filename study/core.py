@@ -1,0 +1,655 @@
+"""The batched node-repair core: B independent worlds stepped at once on arrays [B, N, ·].
+
+This is the one transition function of the project. The PettingZoo ``ParallelEnv`` in
+``study.env`` is a view over it with B = 1; data collection and evaluation use it directly
+with large B. Every world draws all its randomness at reset from its own generator (node
+layout, backlogs, arrival rates, the damaged set, severities, scheduled failure times and AUV
+starts), so stepping is deterministic and a batch of B worlds equals B separate worlds.
+
+The step is compiled with numba: plain loops over worlds, AUVs and nodes, written next to the
+equations they implement (docs/design.md says why: both the one-world and the 1024-world speed
+targets are out of reach of array-at-a-time numpy). One step of one world, in order:
+
+ 1. action → commanded ground velocity u (speed from a0, heading a1·π); an AUV that is
+    repairing holds station (u = 0);
+ 2. through-water velocity w = u − V_c(x), capped at the thrust limit; the AUV moves with the
+    ground velocity V_c(x) + w and stops at the region's border;
+ 3. energy: P(‖mean of the through-water velocity at start, midpoint and end‖)·dt (Eqs. 6-7),
+    booked as hover energy (Eq. 5) for an AUV holding station to repair;
+ 4. repairs: a repair in progress counts down and, when done, restores the node and counts it
+    for its AUV (Eq. 9); an AUV that ends the step within the repair radius of its damaged
+    target starts one;
+ 5. nodes: backlogs evolve, scheduled failures happen;
+ 6. collisions (closer than the collision distance, counted once per approach) and the
+    reward terms R1-R4 (Eqs. 15-18);
+ 7. termination (nothing left to repair, no failure pending) or truncation (time limit);
+ 8. the repair priorities of Eq. 2 for the allocator (Eqs. 12-13), which picks next targets;
+    then observations.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from study.allocation import NO_TARGET, get_allocator
+from study.config import ScenarioConfig
+from study.energy import drag_exponent, drag_power_coefficient, propulsion_power_w
+from study.nodes import repair_priority
+from study.ocean import CurrentField, current_at
+
+REWARD_TERMS = ("energy", "repair", "collision", "priority")
+PARALLEL_MIN_WORLDS = 64
+ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
+
+
+class ObservationLayout:
+    """Where each quantity sits in an AUV's observation vector (all entries in [-1, 1])."""
+
+    position = slice(0, 2)  # own position, 2x/W − 1, 2y/H − 1
+    velocity = slice(2, 4)  # own ground velocity / v_max
+    current = slice(4, 6)  # local current / v_max
+    target_offset = slice(6, 8)  # target − own position, / region diagonal
+    has_target = 8  # 1 if a target is assigned
+    target_backlog = 9  # target's backlog fraction 1 − θ/θ_max
+    target_deficit = 10  # target's transmission deficit 1 − ℓ/ℓ_max
+    repairing = 11  # 1 while holding station to repair
+    repair_progress = 12  # fraction of the repair time done
+    near_border = 13  # 1 within the border margin
+    damaged_fraction = 14  # fraction of nodes currently damaged
+    time_left = 15  # fraction of the episode left
+    others_start = 16  # then the other AUVs' offsets / diagonal, 2 each, in agent order
+
+    def __init__(self, n_auvs: int) -> None:
+        self.n_auvs = n_auvs
+
+    @property
+    def size(self) -> int:
+        return self.others_start + 2 * (self.n_auvs - 1)
+
+
+class WorldArrays(NamedTuple):
+    """The whole mutable state of B worlds. Shapes: B worlds, N AUVs, M nodes."""
+
+    t: np.ndarray  # [B] steps taken
+    position: np.ndarray  # [B, N, 2] m
+    velocity: np.ndarray  # [B, N, 2] ground velocity of the last step, m/s
+    current_here: np.ndarray  # [B, N, 2] V_c at each AUV, m/s
+    node_position: np.ndarray  # [B, M, 2] m
+    backlog: np.ndarray  # [B, M] θ_max − θ_i, data units
+    arrival_rate: np.ndarray  # [B, M] λ_i, units/s
+    severity: np.ndarray  # [B, M] fraction of ℓ_max a node keeps while damaged
+    damaged: np.ndarray  # [B, M] bool
+    failure_time: np.ndarray  # [B, M] s; inf: no failure pending
+    to_repair: np.ndarray  # [B] 𝓑: nodes damaged so far this episode
+    target: np.ndarray  # [B, N] node index or -1
+    repairing: np.ndarray  # [B, N] bool: holding station over the target
+    repair_left: np.ndarray  # [B, N] s
+    repaired: np.ndarray  # [B, N] 𝓑_j^c
+    collisions: np.ndarray  # [B, N] C_j, events this AUV took part in
+    in_contact: np.ndarray  # [B, N, N] bool, closer than the collision distance now
+    energy_nav: np.ndarray  # [B, N] J
+    energy_hover: np.ndarray  # [B, N] J
+    episode_return: np.ndarray  # [B, N]
+    term_totals: np.ndarray  # [4, B, N] episode sums of the weighted reward terms
+    team_repair_rate: np.ndarray  # [B] Σ_j μ_j after the last step
+    node_distance: np.ndarray  # [B, N, M] m
+
+
+class Params(NamedTuple):
+    """Scenario constants the compiled step reads (a flat view of ``ScenarioConfig``)."""
+
+    width: float
+    height: float
+    dt: float
+    max_steps: int
+    speed_min: float
+    speed_max: float
+    thrust_limit: float
+    collision_distance: float
+    safety_distance: float
+    border_margin: float
+    power_coefficient: float
+    power_exponent: float
+    hotel_power: float
+    storage_max: float
+    rate_max: float
+    epsilon: float
+    epsilon_prime: float
+    xi: float
+    repair_radius: float
+    repair_time: float
+    w_energy: float
+    w_repair: float
+    w_collision: float
+    w_priority: float
+    energy_scale: float
+    priority_offset: float
+    priority_radius: float
+    repair_level: bool  # R2 from μ(t) itself (True) or from its increment
+
+
+def params_of(config: ScenarioConfig) -> Params:
+    auv, nodes, rw = config.auv, config.nodes, config.reward
+    return Params(
+        width=config.width_m,
+        height=config.height_m,
+        dt=config.dt_s,
+        max_steps=config.max_steps,
+        speed_min=auv.speed_min_mps,
+        speed_max=auv.speed_max_mps,
+        thrust_limit=auv.thrust_limit_mps,
+        collision_distance=auv.collision_distance_m,
+        safety_distance=auv.safety_distance_m,
+        border_margin=auv.border_margin_m,
+        power_coefficient=drag_power_coefficient(config.energy),
+        power_exponent=float(drag_exponent(config.energy)),
+        hotel_power=config.energy.hotel_power_w,
+        storage_max=nodes.storage_max,
+        rate_max=nodes.transmission_rate_max,
+        epsilon=nodes.epsilon,
+        epsilon_prime=nodes.epsilon_prime,
+        xi=nodes.xi,
+        repair_radius=nodes.repair_radius_m,
+        repair_time=nodes.repair_time_s,
+        w_energy=rw.energy_weight,
+        w_repair=rw.repair_weight,
+        w_collision=rw.collision_weight,
+        w_priority=rw.priority_weight,
+        energy_scale=rw.energy_scale_j,
+        priority_offset=rw.priority_offset_m,
+        priority_radius=rw.priority_radius_m,
+        repair_level=rw.repair_term == "level",
+    )
+
+
+class StepOutput(NamedTuple):
+    """What one batched step returns. Shapes: B worlds, N AUVs."""
+
+    observations: np.ndarray  # [B, N, obs_dim] float32
+    rewards: np.ndarray  # [B, N]
+    reward_terms: dict[str, np.ndarray]  # each [B, N], weighted, summing to ``rewards``
+    terminated: np.ndarray  # [B] bool
+    truncated: np.ndarray  # [B] bool
+    energy_j: np.ndarray  # [B, N] joules spent this step
+
+
+# ------------------------------------------------------------------------------ compiled step
+# The helpers are inlined: passing the whole state tuple to a real call per node would copy it.
+
+
+@njit(cache=True, inline="always")
+def _transmission_rate(s: WorldArrays, p: Params, b: int, m: int) -> float:
+    """ℓ_i: the full rate when healthy, the kept fraction of it when damaged."""
+    return p.rate_max * s.severity[b, m] if s.damaged[b, m] else p.rate_max
+
+
+@njit(cache=True, inline="always")
+def _finish_repair(s: WorldArrays, b: int, j: int) -> None:
+    s.damaged[b, s.target[b, j]] = False
+    s.repaired[b, j] += 1
+    s.repairing[b, j] = False
+    s.target[b, j] = -1
+
+
+@njit(cache=True, inline="always")
+def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j: int) -> None:
+    """Steps 1-3 for AUV j of world b: motion under the current, then Eqs. 5-7."""
+    dt = p.dt
+    # 1. Commanded ground velocity; station-keeping while repairing.
+    a_speed = min(max(actions[b, j, 0], -1.0), 1.0)
+    a_heading = min(max(actions[b, j, 1], -1.0), 1.0)
+    speed = p.speed_min + (a_speed + 1.0) * 0.5 * (p.speed_max - p.speed_min)
+    if s.repairing[b, j]:
+        speed = 0.0
+    ux = speed * math.cos(a_heading * math.pi)
+    uy = speed * math.sin(a_heading * math.pi)
+    # 2. Through-water velocity w = u − V_c(x0), capped by the thrust limit.
+    cx0 = s.current_here[b, j, 0]
+    cy0 = s.current_here[b, j, 1]
+    wx = ux - cx0
+    wy = uy - cy0
+    w_norm = math.sqrt(wx * wx + wy * wy)
+    if w_norm > p.thrust_limit:
+        wx *= p.thrust_limit / w_norm
+        wy *= p.thrust_limit / w_norm
+    x0 = s.position[b, j, 0]
+    y0 = s.position[b, j, 1]
+    x1 = min(max(x0 + (cx0 + wx) * dt, 0.0), p.width)  # the border stops the AUV
+    y1 = min(max(y0 + (cy0 + wy) * dt, 0.0), p.height)
+    gx = (x1 - x0) / dt
+    gy = (y1 - y0) / dt
+    # 3. Eq. 6: through-water velocity g − V_c at start, midpoint and end, averaged;
+    #    Eq. 7 (or Eq. 5 when holding station): power at that mean speed, times dt.
+    cxm, cym = current_at(0.5 * (x0 + x1), 0.5 * (y0 + y1), vortices, background)
+    cx1, cy1 = current_at(x1, y1, vortices, background)
+    mean_x = ((gx - cx0) + (gx - cxm) + (gx - cx1)) / 3.0
+    mean_y = ((gy - cy0) + (gy - cym) + (gy - cy1)) / 3.0
+    mean_speed = math.sqrt(mean_x * mean_x + mean_y * mean_y)
+    energy = propulsion_power_w(mean_speed, p.power_coefficient, p.power_exponent,
+                                p.hotel_power) * dt
+    step_energy[b, j] = energy
+    if s.repairing[b, j]:
+        s.energy_hover[b, j] += energy
+    else:
+        s.energy_nav[b, j] += energy
+    s.position[b, j, 0] = x1
+    s.position[b, j, 1] = y1
+    s.velocity[b, j, 0] = gx
+    s.velocity[b, j, 1] = gy
+    s.current_here[b, j, 0] = cx1
+    s.current_here[b, j, 1] = cy1
+
+
+@njit(cache=True, inline="always")
+def _node_distances(s: WorldArrays, b: int) -> None:
+    n_auvs, n_nodes = s.node_distance.shape[1], s.node_distance.shape[2]
+    for j in range(n_auvs):
+        for m in range(n_nodes):
+            dx = s.position[b, j, 0] - s.node_position[b, m, 0]
+            dy = s.position[b, j, 1] - s.node_position[b, m, 1]
+            s.node_distance[b, j, m] = math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True, inline="always")
+def _pair_distance(s: WorldArrays, b: int, j: int, k: int) -> float:
+    dx = s.position[b, j, 0] - s.position[b, k, 0]
+    dy = s.position[b, j, 1] - s.position[b, k, 1]
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True, inline="always")
+def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
+                terminated, truncated, previous_target, priority, feasible, b: int) -> None:
+    """Steps 1-8 for world b."""
+    _, n_auvs, n_nodes = s.node_distance.shape
+    dt = p.dt
+    if True:  # (keeps the body's indentation of one world)
+        # Steps 1-3: motion and energy.
+        for j in range(n_auvs):
+            _move_and_spend(s, p, vortices, background, actions, step_energy, b, j)
+        s.t[b] += 1
+        _node_distances(s, b)
+
+        # Step 4: repairs. Finish the ones in progress, then start new ones on arrival.
+        for j in range(n_auvs):
+            previous_target[b, j] = s.target[b, j]
+            if s.repairing[b, j]:
+                s.repair_left[b, j] -= dt
+                if s.repair_left[b, j] <= 1e-9:
+                    _finish_repair(s, b, j)
+        for j in range(n_auvs):
+            m = s.target[b, j]
+            if (m >= 0 and not s.repairing[b, j] and s.damaged[b, m]
+                    and s.node_distance[b, j, m] <= p.repair_radius):
+                s.repairing[b, j] = True
+                s.repair_left[b, j] = p.repair_time
+                if p.repair_time <= 0.0:
+                    _finish_repair(s, b, j)
+
+        # Step 5: backlog b_i += (λ_i − ℓ_i)·dt within [0, θ_max]; scheduled failures.
+        now = s.t[b] * dt
+        pending = False
+        any_damaged = False
+        for m in range(n_nodes):
+            rate = _transmission_rate(s, p, b, m)
+            backlog = s.backlog[b, m] + (s.arrival_rate[b, m] - rate) * dt
+            s.backlog[b, m] = min(max(backlog, 0.0), p.storage_max)
+            if s.failure_time[b, m] <= now:
+                s.damaged[b, m] = True
+                s.failure_time[b, m] = np.inf
+                s.to_repair[b] += 1
+            pending |= s.failure_time[b, m] < np.inf
+            any_damaged |= s.damaged[b, m]
+
+        # Step 6: collisions (rising edge of contact) and rewards R1-R4.
+        repaired_total = 0
+        for j in range(n_auvs):
+            repaired_total += s.repaired[b, j]
+        rate_now = repaired_total / max(s.to_repair[b], 1)  # Σ_j 𝓑_j^c / 𝓑 (Eq. 16's sum)
+        repair_signal = rate_now if p.repair_level else rate_now - s.team_repair_rate[b]
+        s.team_repair_rate[b] = rate_now
+        for j in range(n_auvs):
+            closeness = 0.0
+            for k in range(n_auvs):
+                if k == j:
+                    continue
+                d = _pair_distance(s, b, j, k)
+                contact = d < p.collision_distance
+                if contact and not s.in_contact[b, j, k]:
+                    s.collisions[b, j] += 1
+                s.in_contact[b, j, k] = contact
+                # Eq. 17 read as min(d, d_s)/d_s − 1 ∈ [−1, 0]: zero beyond d_s.
+                closeness += min(d, p.safety_distance) / p.safety_distance - 1.0
+            # R1 (Eq. 15): this step's energy, normalised.
+            terms[ENERGY, b, j] = -p.w_energy * step_energy[b, j] / p.energy_scale
+            # R2 (Eq. 16): the team's repair rate, the same for every AUV.
+            terms[REPAIR, b, j] = p.w_repair * repair_signal
+            # R3 (Eq. 17), averaged over the other N − 1 AUVs.
+            terms[COLLISION, b, j] = p.w_collision * closeness / max(n_auvs - 1, 1)
+            # R4 (Eq. 18): 1/(D + o) within d_r of the target that was being approached.
+            m = previous_target[b, j]
+            r_priority = 0.0
+            if m >= 0 and s.node_distance[b, j, m] <= p.priority_radius:
+                r_priority = p.w_priority / (s.node_distance[b, j, m] + p.priority_offset)
+            terms[PRIORITY, b, j] = r_priority
+            reward = 0.0
+            for term in range(4):
+                reward += terms[term, b, j]
+                s.term_totals[term, b, j] += terms[term, b, j]
+            rewards[b, j] = reward
+            s.episode_return[b, j] += reward
+
+        # Step 7: episode end. With R2 as a level, an early finish would forfeit the level
+        # reward of the steps it saved: pay it now, so finishing never loses to loitering.
+        terminated[b] = not any_damaged and not pending
+        if terminated[b] and p.repair_level:
+            bonus = p.w_repair * rate_now * (p.max_steps - s.t[b])
+            for j in range(n_auvs):
+                terms[REPAIR, b, j] += bonus
+                s.term_totals[REPAIR, b, j] += bonus
+                rewards[b, j] += bonus
+                s.episode_return[b, j] += bonus
+        truncated[b] = s.t[b] >= p.max_steps and not terminated[b]
+        # Step 8: priorities for the next allocation.
+        _priorities_world(s, p, priority, feasible, b)
+
+
+@njit(cache=True)
+def _step_serial(s, p, vortices, background, actions, rewards, terms, step_energy,
+                 terminated, truncated, previous_target, priority, feasible) -> None:
+    for b in range(s.t.shape[0]):
+        _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
+                    terminated, truncated, previous_target, priority, feasible, b)
+
+
+@njit(cache=True, parallel=True)
+def _step_parallel(s, p, vortices, background, actions, rewards, terms, step_energy,
+                   terminated, truncated, previous_target, priority, feasible) -> None:
+    for b in prange(s.t.shape[0]):
+        _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
+                    terminated, truncated, previous_target, priority, feasible, b)
+
+
+@njit(cache=True, inline="always")
+def _priorities_world(s, p, priority, feasible, b: int) -> None:
+    """Eq. 2 for every free AUV × unclaimed damaged node; other pairs are marked infeasible."""
+    _, n_auvs, n_nodes = s.node_distance.shape
+    for m in range(n_nodes):
+        open_node = s.damaged[b, m]
+        for j in range(n_auvs):
+            if s.repairing[b, j] and s.target[b, j] == m:
+                open_node = False  # claimed by the AUV repairing it
+        if not open_node:
+            for j in range(n_auvs):
+                feasible[b, j, m] = False
+            continue
+        # The node's part of Eq. 2 once, then −ξ d for each AUV.
+        urgency = repair_priority(
+            p.storage_max - s.backlog[b, m], _transmission_rate(s, p, b, m), 0.0,
+            p.storage_max, p.epsilon, p.epsilon_prime, p.xi,
+        )
+        for j in range(n_auvs):
+            feasible[b, j, m] = not s.repairing[b, j]
+            priority[b, j, m] = urgency - p.xi * s.node_distance[b, j, m]
+
+
+@njit(cache=True, inline="always")
+def _observe_world(s, p, new_target, obs, b: int) -> None:
+    """Adopt the allocator's targets (an AUV that is repairing keeps its own), then observe."""
+    _, n_auvs, n_nodes = s.node_distance.shape
+    diagonal = math.sqrt(p.width * p.width + p.height * p.height)
+    if True:  # (keeps the body's indentation of one world)
+        damaged_count = 0
+        for m in range(n_nodes):
+            damaged_count += s.damaged[b, m]
+        for j in range(n_auvs):
+            if not s.repairing[b, j]:
+                s.target[b, j] = new_target[b, j]
+        for j in range(n_auvs):
+            x, y = s.position[b, j, 0], s.position[b, j, 1]
+            o = obs[b, j]
+            o[0] = 2.0 * x / p.width - 1.0
+            o[1] = 2.0 * y / p.height - 1.0
+            o[2] = s.velocity[b, j, 0] / p.speed_max
+            o[3] = s.velocity[b, j, 1] / p.speed_max
+            o[4] = s.current_here[b, j, 0] / p.speed_max
+            o[5] = s.current_here[b, j, 1] / p.speed_max
+            m = s.target[b, j]
+            if m >= 0:
+                o[6] = (s.node_position[b, m, 0] - x) / diagonal
+                o[7] = (s.node_position[b, m, 1] - y) / diagonal
+                o[8] = 1.0
+                o[9] = s.backlog[b, m] / p.storage_max
+                o[10] = 1.0 - _transmission_rate(s, p, b, m) / p.rate_max
+            else:
+                o[6:11] = 0.0
+            o[11] = s.repairing[b, j]
+            progress = 1.0 - s.repair_left[b, j] / p.repair_time if p.repair_time > 0 else 1.0
+            o[12] = progress if s.repairing[b, j] else 0.0
+            o[13] = (x <= p.border_margin or y <= p.border_margin
+                     or x >= p.width - p.border_margin or y >= p.height - p.border_margin)
+            o[14] = damaged_count / n_nodes
+            o[15] = 1.0 - s.t[b] / p.max_steps
+            col = 16
+            for k in range(n_auvs):
+                if k != j:
+                    o[col] = (s.position[b, k, 0] - x) / diagonal
+                    o[col + 1] = (s.position[b, k, 1] - y) / diagonal
+                    col += 2
+            for i in range(o.shape[0]):
+                o[i] = min(max(o[i], -1.0), 1.0)
+
+
+@njit(cache=True)
+def _observe_serial(s, p, new_target, obs) -> None:
+    for b in range(s.t.shape[0]):
+        _observe_world(s, p, new_target, obs, b)
+
+
+@njit(cache=True, parallel=True)
+def _observe_parallel(s, p, new_target, obs) -> None:
+    for b in prange(s.t.shape[0]):
+        _observe_world(s, p, new_target, obs, b)
+
+
+@njit(cache=True)
+def _priorities_all(s, p, priority, feasible) -> None:
+    for b in range(s.t.shape[0]):
+        _priorities_world(s, p, priority, feasible, b)
+
+
+@njit(cache=True)
+def _prepare_world(s, vortices, background, collision_distance: float, b: int) -> None:
+    """Derived state of a freshly drawn world: local current, contacts, node distances."""
+    n_auvs = s.position.shape[1]
+    for j in range(n_auvs):
+        u, v = current_at(s.position[b, j, 0], s.position[b, j, 1], vortices, background)
+        s.current_here[b, j, 0] = u
+        s.current_here[b, j, 1] = v
+        for k in range(n_auvs):
+            s.in_contact[b, j, k] = k != j and _pair_distance(s, b, j, k) < collision_distance
+    _node_distances(s, b)
+
+
+# ------------------------------------------------------------------------------ the core
+
+
+class NodeRepairCore:
+    """B independent node-repair worlds of one scenario."""
+
+    def __init__(self, config: ScenarioConfig, batch_size: int = 1) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.config = config
+        self.batch_size = batch_size
+        self.n_auvs = config.n_auvs
+        self.n_nodes = config.n_nodes
+        self.layout = ObservationLayout(config.n_auvs)
+        self.current = CurrentField(config.current)
+        self.allocate = get_allocator(config.allocator)
+        self.params = params_of(config)
+        self._region = np.array([config.width_m, config.height_m])
+        B, N, M = batch_size, self.n_auvs, self.n_nodes
+        self.state = WorldArrays(
+            t=np.zeros(B, dtype=np.int64),
+            position=np.zeros((B, N, 2)),
+            velocity=np.zeros((B, N, 2)),
+            current_here=np.zeros((B, N, 2)),
+            node_position=np.zeros((B, M, 2)),
+            backlog=np.zeros((B, M)),
+            arrival_rate=np.zeros((B, M)),
+            severity=np.ones((B, M)),
+            damaged=np.zeros((B, M), dtype=np.bool_),
+            failure_time=np.full((B, M), np.inf),
+            to_repair=np.zeros(B, dtype=np.int64),
+            target=np.full((B, N), NO_TARGET, dtype=np.int64),
+            repairing=np.zeros((B, N), dtype=np.bool_),
+            repair_left=np.zeros((B, N)),
+            repaired=np.zeros((B, N), dtype=np.int64),
+            collisions=np.zeros((B, N), dtype=np.int64),
+            in_contact=np.zeros((B, N, N), dtype=np.bool_),
+            energy_nav=np.zeros((B, N)),
+            energy_hover=np.zeros((B, N)),
+            episode_return=np.zeros((B, N)),
+            term_totals=np.zeros((4, B, N)),
+            team_repair_rate=np.zeros(B),
+            node_distance=np.zeros((B, N, M)),
+        )
+        # Output buffers, reused every step (results are copied out).
+        self._obs = np.zeros((B, N, self.layout.size), dtype=np.float32)
+        self._rewards = np.zeros((B, N))
+        self._terms = np.zeros((4, B, N))
+        self._step_energy = np.zeros((B, N))
+        self._terminated = np.zeros(B, dtype=np.bool_)
+        self._truncated = np.zeros(B, dtype=np.bool_)
+        self._priority = np.zeros((B, N, M))
+        self._feasible = np.zeros((B, N, M), dtype=np.bool_)
+        self._actions = np.zeros((B, N, 2))
+        self._previous_target = np.zeros((B, N), dtype=np.int64)
+        # Two cores pay off only when there is enough work to share; below this many worlds
+        # the thread start-up costs more than it saves.
+        parallel = B >= PARALLEL_MIN_WORLDS
+        self._step_kernel = _step_parallel if parallel else _step_serial
+        self._observe_kernel = _observe_parallel if parallel else _observe_serial
+
+    def __getattr__(self, name: str):
+        # Read access to the state arrays by name: core.position, core.damaged, ...
+        state = self.__dict__.get("state")
+        if state is not None and name in WorldArrays._fields:
+            return getattr(state, name)
+        raise AttributeError(name)
+
+    # ---------------------------------------------------------------------------- derived
+
+    @property
+    def energy(self) -> np.ndarray:
+        """G_j (Eq. 8) so far, joules: [B, N]."""
+        return self.state.energy_nav + self.state.energy_hover
+
+    @property
+    def transmission_rate(self) -> np.ndarray:
+        """ℓ_i: [B, M] units/s."""
+        s, rate_max = self.state, self.config.nodes.transmission_rate_max
+        return np.where(s.damaged, s.severity * rate_max, rate_max)
+
+    @property
+    def free_storage(self) -> np.ndarray:
+        """θ_i: [B, M]."""
+        return self.config.nodes.storage_max - self.state.backlog
+
+    def repair_rate_per_auv(self) -> np.ndarray:
+        """μ_j = 𝓑_j^c / 𝓑 (Eq. 9): [B, N]; 0 where nothing needed repair."""
+        return self.state.repaired / np.maximum(self.state.to_repair, 1)[:, None]
+
+    def term_totals_by_name(self) -> dict[str, np.ndarray]:
+        return {name: self.state.term_totals[i].copy() for i, name in enumerate(REWARD_TERMS)}
+
+    # ---------------------------------------------------------------------------- reset
+
+    def reset(self, seeds: list[int | None] | list[np.random.Generator]) -> np.ndarray:
+        """Reset every world, world b from ``seeds[b]``; returns observations [B, N, D]."""
+        if len(seeds) != self.batch_size:
+            raise ValueError(f"need {self.batch_size} seeds, got {len(seeds)}")
+        return self.reset_worlds(np.arange(self.batch_size), seeds)
+
+    def reset_worlds(
+        self, worlds: np.ndarray, seeds: list[int | None] | list[np.random.Generator]
+    ) -> np.ndarray:
+        """Reset the listed worlds (the others are untouched); returns all observations.
+
+        A seed is an int, None (fresh entropy) or a ``numpy.random.Generator`` to draw from.
+        """
+        cfg, s = self.config, self.state
+        nodes = cfg.nodes
+        N, M = self.n_auvs, self.n_nodes
+        margin = nodes.placement_margin_m
+        horizon = cfg.max_steps * cfg.dt_s
+        for w, seed in zip(np.asarray(worlds), seeds, strict=True):
+            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+            # The order of the draws is part of the reproducibility contract: keep it.
+            s.node_position[w] = rng.uniform(margin, self._region - margin, size=(M, 2))
+            s.backlog[w] = rng.uniform(0.0, nodes.initial_backlog_max, M) * nodes.storage_max
+            s.arrival_rate[w] = rng.uniform(nodes.arrival_rate_min, nodes.arrival_rate_max, M)
+            s.severity[w] = rng.uniform(nodes.severity_min, nodes.severity_max, M)
+            damaged = np.zeros(M, dtype=bool)
+            damaged[rng.choice(M, size=cfg.n_damaged_at_reset, replace=False)] = True
+            if nodes.failure_rate_per_s > 0:
+                times = rng.exponential(1.0 / nodes.failure_rate_per_s, M)
+            else:
+                times = np.full(M, np.inf)
+            # A failure after the time limit never happens; a node damaged now has none.
+            times[(times > horizon) | damaged] = np.inf
+            s.damaged[w] = damaged
+            s.failure_time[w] = times
+            s.position[w] = rng.uniform(0.0, self._region, size=(N, 2))
+            s.t[w] = 0
+            s.velocity[w] = 0.0
+            s.to_repair[w] = damaged.sum()
+            s.target[w] = NO_TARGET
+            s.repairing[w] = False
+            s.repair_left[w] = 0.0
+            s.repaired[w] = 0
+            s.collisions[w] = 0
+            s.energy_nav[w] = 0.0
+            s.energy_hover[w] = 0.0
+            s.episode_return[w] = 0.0
+            s.term_totals[:, w] = 0.0
+            s.team_repair_rate[w] = 0.0
+            _prepare_world(s, self.current.vortex_table, self.current.background,
+                           cfg.auv.collision_distance_m, int(w))
+        # Re-allocating the untouched worlds gives them the targets they already have: the
+        # allocation is a deterministic function of a state that has not changed.
+        _priorities_all(s, self.params, self._priority, self._feasible)
+        return self._finish_step()
+
+    # ---------------------------------------------------------------------------- step
+
+    def step(self, actions: np.ndarray) -> StepOutput:
+        """Advance every world by dt. ``actions`` [B, N, 2] in [-1, 1]: (speed, heading)."""
+        self._actions[...] = actions
+        self._step_kernel(
+            self.state, self.params, self.current.vortex_table, self.current.background,
+            self._actions, self._rewards, self._terms, self._step_energy,
+            self._terminated, self._truncated, self._previous_target,
+            self._priority, self._feasible,
+        )
+        observations = self._finish_step()
+        terms = self._terms.copy()
+        return StepOutput(
+            observations=observations,
+            rewards=self._rewards.copy(),
+            reward_terms={name: terms[i] for i, name in enumerate(REWARD_TERMS)},
+            terminated=self._terminated.copy(),
+            truncated=self._truncated.copy(),
+            energy_j=self._step_energy.copy(),
+        )
+
+    def _finish_step(self) -> np.ndarray:
+        """Allocate targets (Eqs. 12-13) from the priorities just computed, then observe."""
+        new_target = self.allocate(self._priority, self._feasible)
+        self._observe_kernel(self.state, self.params, new_target, self._obs)
+        return self._obs.copy()

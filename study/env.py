@@ -1,0 +1,171 @@
+"""Multi-AUV underwater node repair: a PettingZoo ``ParallelEnv`` (environment card).
+
+N AUVs repair damaged sensor nodes of an underwater network in a region with ocean currents,
+after Sections II-III of "Advanced Framework for Underwater Node Repair via Multi-AUV Based on
+Multi-Agent Offline Reinforcement Learning". This class is a thin view over the batched core
+(``study.core.NodeRepairCore``) with one world; it adds no dynamics of its own.
+
+| Property          | Value                                                                      |
+|-------------------|----------------------------------------------------------------------------|
+| Agents            | ``auv_0`` … ``auv_{N-1}`` (N = ``n_auvs``, 1-10; default 2)                |
+| Action space      | ``Box(-1, 1, (2,), float32)``: speed ``(a0+1)/2·(v_max−v_min)+v_min``,      |
+|                   | heading ``a1·π`` (rad, from +x), a commanded *ground* velocity             |
+| Observation space | ``Box(-1, 1, (16 + 2(N−1),), float32)``, local to the AUV, see below       |
+| Reward            | R1 + R2 + R3 + R4 of Eqs. 15-18, terms in ``info["reward_terms"]``        |
+| Episode end       | terminated: no damaged node and no failure pending; truncated: time limit |
+| Creation          | ``study.env.parallel_env(scenario="calm", **overrides)``                   |
+
+**Observation** of AUV j (``study.core.ObservationLayout``), each entry clipped to [-1, 1]:
+``[0:2]`` own position, 2x/W − 1 and 2y/H − 1; ``[2:4]`` own ground velocity / v_max;
+``[4:6]`` the current at its position / v_max; ``[6:8]`` offset to its target node / region
+diagonal (0 without a target); ``[8]`` has a target; ``[9]`` the target's backlog fraction
+1 − θ/θ_max; ``[10]`` the target's transmission deficit 1 − ℓ/ℓ_max; ``[11]`` repairing;
+``[12]`` repair progress; ``[13]`` within the border margin; ``[14]`` fraction of nodes
+damaged; ``[15]`` fraction of the episode left; ``[16:]`` offsets to the other AUVs / diagonal,
+in agent order.
+
+**Target allocation.** Each step every free AUV is assigned one damaged node, each node at most
+one AUV, maximising the summed repair priority of Eq. 2 (Eqs. 12-13); the allocator is chosen
+by the scenario's ``allocator`` field. An AUV that ends a step within the repair radius of its
+damaged target holds station (its action is ignored) for the repair time, then the node is
+repaired and counted for that AUV.
+
+**Info** of each agent at every step: ``energy_j`` (joules spent this step), ``reward_terms``
+(``energy``, ``repair``, ``collision``, ``priority``), ``repaired`` (nodes this AUV has repaired),
+``collisions`` (its collision events so far), ``target`` (node index or −1), ``position`` (m),
+``velocity`` (ground, m/s). The step that ends the episode adds ``episode``: the metrics of
+``study.metrics`` (team ``repair_rate``, ``energy_kj``, ``collisions``, ``net_profit``,
+``cumulative_reward``, and this AUV's own share of each).
+
+**Arguments.** ``scenario``: a preset name (``calm``, ``turbulent``), a TOML path or a
+``ScenarioConfig``; any keyword overrides a field (``n_auvs=4``, ``nodes__repair_time_s=10``,
+``energy={"drag_law": "seed_literal"}``).
+
+**Version history.** v0: first release.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from study.config import ScenarioConfig, load_scenario
+from study.core import REWARD_TERMS, NodeRepairCore
+from study.metrics import episode_metrics
+
+
+class NodeRepairParallelEnv(ParallelEnv):
+    """The node-repair world for N AUVs, one world of the batched core."""
+
+    metadata = {"name": "node_repair_v0", "render_modes": [], "is_parallelizable": True}
+
+    def __init__(self, config: ScenarioConfig) -> None:
+        self.config = config
+        self.core = NodeRepairCore(config, batch_size=1)
+        self.possible_agents = [f"auv_{j}" for j in range(config.n_auvs)]
+        self.agents: list[str] = []
+        self.render_mode = None
+        obs_dim = self.core.layout.size
+        # PettingZoo requires the same space object on every call: build them once.
+        self._observation_spaces = {
+            a: spaces.Box(-1.0, 1.0, (obs_dim,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
+        }
+        self._actions = np.zeros((1, config.n_auvs, 2))
+        self.np_random = np.random.default_rng()
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        if seed is not None:
+            self.np_random = np.random.default_rng(seed)
+        observations = self.core.reset([self.np_random])[0]
+        self.agents = list(self.possible_agents)
+        infos = self._infos(None, np.zeros((1, self.config.n_auvs)))
+        return dict(zip(self.agents, observations, strict=True)), infos
+
+    def step(self, actions: dict[str, np.ndarray]) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        for j, agent in enumerate(self.possible_agents):
+            self._actions[0, j] = actions[agent]
+        out = self.core.step(self._actions)
+        agents = self.agents
+        observations = dict(zip(agents, out.observations[0], strict=True))
+        rewards = dict(zip(agents, out.rewards[0].tolist(), strict=True))
+        terminated = bool(out.terminated[0])
+        truncated = bool(out.truncated[0])
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
+        infos = self._infos(out.reward_terms, out.energy_j)
+        if terminated or truncated:
+            self._add_episode_metrics(infos)
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _infos(
+        self, terms: dict[str, np.ndarray] | None, energy_j: np.ndarray
+    ) -> dict[str, dict[str, Any]]:
+        core = self.core
+        n = self.config.n_auvs
+        if terms is None:  # at reset nothing has been earned yet
+            term_lists = {name: [0.0] * n for name in REWARD_TERMS}
+        else:
+            term_lists = {name: values[0].tolist() for name, values in terms.items()}
+        energy = energy_j[0].tolist()
+        repaired = core.repaired[0].tolist()
+        collisions = core.collisions[0].tolist()
+        target = core.target[0].tolist()
+        return {
+            agent: {
+                "energy_j": energy[j],
+                "reward_terms": {name: values[j] for name, values in term_lists.items()},
+                "repaired": repaired[j],
+                "collisions": collisions[j],
+                "target": target[j],
+                "position": core.position[0, j].copy(),
+                "velocity": core.velocity[0, j].copy(),
+            }
+            for j, agent in enumerate(self.possible_agents)
+        }
+
+    def _add_episode_metrics(self, infos: dict[str, dict[str, Any]]) -> None:
+        metrics = episode_metrics(self.core)
+        for j, agent in enumerate(self.possible_agents):
+            episode: dict[str, float] = {}
+            for name, values in metrics.items():
+                row = values[0]
+                episode[name] = float(row[j]) if np.ndim(row) else float(row)
+            infos[agent]["episode"] = episode
+
+    def state(self) -> np.ndarray:
+        """Global state: every AUV's observation, concatenated."""
+        return self.core._observe()[0].reshape(-1)
+
+    def close(self) -> None:
+        pass
+
+
+def parallel_env(
+    scenario: str | Path | ScenarioConfig = "calm", **overrides: Any
+) -> NodeRepairParallelEnv:
+    """Create the node-repair ``ParallelEnv`` from a preset, a TOML path or a config."""
+    return NodeRepairParallelEnv(load_scenario(scenario, **overrides))

@@ -1,0 +1,58 @@
+"""Simple baseline policies every learner must beat: random, and a scripted controller.
+
+A policy maps a batch of observations [B, N, D] to actions [B, N, 2] in [-1, 1]. Both baselines
+read only what an AUV observes, so they run unchanged on the batched core and the ParallelEnv.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from study.config import ScenarioConfig
+from study.core import ObservationLayout
+
+
+class Policy(Protocol):
+    def act(self, observations: np.ndarray) -> np.ndarray: ...
+
+
+class RandomPolicy:
+    """Uniform actions in [-1, 1]², from its own seeded generator."""
+
+    def __init__(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=(*observations.shape[:-1], 2))
+
+
+class GreedyController:
+    """Go straight to the assigned target, stop inside the repair radius, hover, repair.
+
+    The allocator of Eqs. 12-13 picks the target; the controller commands a ground velocity
+    towards it (the motion model compensates the current within the thrust limit), slowing so
+    that it does not overshoot in the last step. With no target it stops.
+    """
+
+    def __init__(self, config: ScenarioConfig) -> None:
+        self.config = config
+        self.layout = ObservationLayout(config.n_auvs)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        lay = self.layout
+        offset = observations[..., lay.target_offset].astype(np.float64) * cfg.diagonal_m
+        distance = np.sqrt((offset**2).sum(axis=-1))
+        has_target = observations[..., lay.has_target] > 0.5
+        v_min, v_max = cfg.auv.speed_min_mps, cfg.auv.speed_max_mps
+        # Aim to end the step a little inside the repair radius, not beyond the node.
+        wanted = np.clip((distance - 0.5 * cfg.nodes.repair_radius_m) / cfg.dt_s, 0.0, v_max)
+        speed = np.where(has_target, wanted, v_min)
+        span = max(v_max - v_min, 1e-12)
+        actions = np.empty((*observations.shape[:-1], 2))
+        actions[..., 0] = np.clip(2.0 * (speed - v_min) / span - 1.0, -1.0, 1.0)
+        actions[..., 1] = np.where(has_target, np.arctan2(offset[..., 1], offset[..., 0]), 0.0)
+        actions[..., 1] /= np.pi
+        return actions
