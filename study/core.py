@@ -619,8 +619,17 @@ class NodeRepairCore:
             s.episode_return[w] = 0.0
             s.term_totals[:, w] = 0.0
             s.team_repair_rate[w] = 0.0
+        return self.refresh(worlds)
+
+    def refresh(self, worlds: np.ndarray | None = None) -> np.ndarray:
+        """Recompute what derives from positions (local current, contacts, distances,
+        targets) for the listed worlds, e.g. after placing AUVs or nodes by hand; returns
+        all observations."""
+        s = self.state
+        worlds = np.arange(self.batch_size) if worlds is None else np.asarray(worlds)
+        for w in worlds:
             _prepare_world(s, self.current.vortex_table, self.current.background,
-                           cfg.auv.collision_distance_m, int(w))
+                           self.config.auv.collision_distance_m, int(w))
         # Re-allocating the untouched worlds gives them the targets they already have: the
         # allocation is a deterministic function of a state that has not changed.
         _priorities_all(s, self.params, self._priority, self._feasible)

@@ -1,0 +1,132 @@
+"""Command line: ``python -m study {run,study,scenario}``.
+
+Every bad input (a config value, an unknown key, a missing file, an unknown method) prints
+one line ``error: ...`` naming what is wrong and exits with status 2, before anything is
+written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from study.config import ConfigError, load_scenario, parse_override, scenario_to_toml
+
+
+def _split(text: str | None) -> tuple[str, ...] | None:
+    if text is None:
+        return None
+    return tuple(part.strip() for part in text.split(",") if part.strip())
+
+
+def _seeds(text: str | None) -> tuple[int, ...] | None:
+    parts = _split(text)
+    if parts is None:
+        return None
+    try:
+        return tuple(int(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f"--seeds must be comma-separated integers, got '{text}'") from None
+
+
+def _scenario(args: argparse.Namespace):
+    overrides = dict(parse_override(item) for item in args.set)
+    return load_scenario(args.scenario, **overrides)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from study.evaluate import episode_seeds, evaluate, mean_metrics
+    from study.io import write_text_atomic
+    from study.registry import get_method
+
+    config = _scenario(args)
+    try:
+        method = get_method(args.method)
+    except KeyError as err:
+        raise ConfigError(str(err.args[0])) from None
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    episodes = evaluate(config, method.make_policy(config, args.seed),
+                        episode_seeds(args.seed, args.episodes))
+    means = mean_metrics(episodes)
+    print(f"{method.name} on {config.name}, {len(episodes)} episodes (seed {args.seed}):")
+    for name, value in means.items():
+        print(f"  {name:18s} {value:12.4f}")
+    if args.out is not None:
+        out = Path(args.out)
+        result = {"method": method.name, "scenario": config.name, "seed": args.seed,
+                  "mean": means, "episodes": episodes}
+        write_text_atomic(out / "metrics.json", json.dumps(result, indent=2))
+        write_text_atomic(out / "scenario.toml", scenario_to_toml(config))
+        print(f"wrote {out / 'metrics.json'}")
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from study.pipeline import load_study, run_study
+
+    config = load_study(
+        args.config,
+        name=args.name,
+        scenarios=_split(args.scenarios),
+        methods=_split(args.methods),
+        seeds=_seeds(args.seeds),
+        episodes=args.episodes,
+    )
+    config.resolved_scenarios()  # fail on a bad scenario before any work starts
+    out_dir = run_study(config, Path(args.out))
+    print(f"wrote {out_dir / 'results.csv'} and {out_dir / 'report.md'}")
+    return 0
+
+
+def _cmd_scenario(args: argparse.Namespace) -> int:
+    sys.stdout.write(scenario_to_toml(_scenario(args)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m study", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def scenario_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--scenario", default="calm", help="preset name or path to a .toml file")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a field, e.g. --set n_auvs=4 --set nodes.repair_time_s=10")
+
+    run = sub.add_parser("run", help="evaluate one method on one scenario")
+    scenario_args(run)
+    run.add_argument("--method", default="greedy controller", help="a registered method")
+    run.add_argument("--episodes", type=int, default=5)
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--out", default=None, help="folder for metrics.json and scenario.toml")
+    run.set_defaults(handler=_cmd_run)
+
+    study = sub.add_parser("study", help="every method x scenario x seed, then the report")
+    study.add_argument("--config", default=None, help="study TOML file")
+    study.add_argument("--name", default=None)
+    study.add_argument("--scenarios", default=None, help="comma-separated")
+    study.add_argument("--methods", default=None, help="comma-separated")
+    study.add_argument("--seeds", default=None, help="comma-separated integers")
+    study.add_argument("--episodes", type=int, default=None)
+    study.add_argument("--out", default="reports")
+    study.set_defaults(handler=_cmd_study)
+
+    show = sub.add_parser("scenario", help="print a scenario with its overrides applied")
+    scenario_args(show)
+    show.set_defaults(handler=_cmd_scenario)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,63 @@
+"""The one typed registry of methods a study can evaluate.
+
+Each method is a name, a kind and a factory that builds a policy for a scenario and a seed.
+The baselines register here; the solvers and learners add theirs with ``register_method``.
+A study config naming an unknown method fails at load, before any work starts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from study.config import ScenarioConfig
+from study.policies import GreedyController, Policy, RandomPolicy
+
+MethodKind = Literal["baseline", "solver", "learner", "bound"]
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    name: str  # as it appears in results.csv and the report
+    kind: MethodKind
+    make_policy: Callable[[ScenarioConfig, int], Policy]
+    description: str = ""
+
+
+_METHODS: dict[str, MethodSpec] = {}
+
+
+def register_method(spec: MethodSpec) -> None:
+    if spec.name in _METHODS:
+        raise ValueError(f"method '{spec.name}' is already registered")
+    _METHODS[spec.name] = spec
+
+
+def get_method(name: str) -> MethodSpec:
+    try:
+        return _METHODS[name]
+    except KeyError:
+        raise KeyError(f"unknown method '{name}' (known: {', '.join(method_names())})") from None
+
+
+def method_names() -> list[str]:
+    return list(_METHODS)
+
+
+register_method(
+    MethodSpec(
+        "random",
+        "baseline",
+        lambda config, seed: RandomPolicy(seed),
+        "uniform random actions",
+    )
+)
+register_method(
+    MethodSpec(
+        "greedy controller",
+        "baseline",
+        lambda config, seed: GreedyController(config),
+        "go to the allocated target (Eqs. 12-13), hover, repair",
+    )
+)

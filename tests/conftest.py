@@ -1,0 +1,6 @@
+import pytest
+
+
+@pytest.fixture(params=["calm", "turbulent"])
+def preset(request) -> str:
+    return request.param

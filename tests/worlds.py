@@ -1,0 +1,43 @@
+"""Test helpers: small controlled worlds built on the real core."""
+
+from __future__ import annotations
+
+import numpy as np
+from study.config import ScenarioConfig, load_scenario
+from study.core import NodeRepairCore
+
+
+def still_water(**overrides) -> ScenarioConfig:
+    """The calm preset with no random failures: deterministic layouts for physics tests."""
+    base = {"nodes__failure_rate_per_s": 0.0}
+    base.update(overrides)
+    return load_scenario("calm", **base)
+
+
+def placed_core(
+    config: ScenarioConfig,
+    auv_positions: list[tuple[float, float]],
+    node_positions: list[tuple[float, float]] | None = None,
+    damaged: list[bool] | None = None,
+    seed: int = 0,
+) -> NodeRepairCore:
+    """A one-world core reset from ``seed``, then with AUVs (and nodes) placed by hand."""
+    core = NodeRepairCore(config, batch_size=1)
+    core.reset([seed])
+    core.state.position[0] = np.asarray(auv_positions, dtype=float)
+    if node_positions is not None:
+        core.state.node_position[0] = np.asarray(node_positions, dtype=float)
+    if damaged is not None:
+        core.state.damaged[0] = np.asarray(damaged)
+        core.state.to_repair[0] = int(np.sum(damaged))
+    core.refresh()
+    return core
+
+
+def action_for(config: ScenarioConfig, speed: float, heading_rad: float) -> np.ndarray:
+    """The action (a0, a1) that commands a ground speed and heading."""
+    auv = config.auv
+    a0 = 2.0 * (speed - auv.speed_min_mps) / (auv.speed_max_mps - auv.speed_min_mps) - 1.0
+    return np.array([a0, heading_rad / np.pi])
+
+
