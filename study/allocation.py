@@ -14,8 +14,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 from scipy.optimize import linear_sum_assignment
+
+from study.threads import run_in_chunks
 
 Allocator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -23,8 +25,15 @@ NO_TARGET = -1
 
 
 @njit(cache=True, inline="always")
-def _greedy_world(priority, feasible, targets, auv_taken, node_taken, b: int) -> None:
-    n_auvs, n_nodes = priority.shape[1], priority.shape[2]
+def _greedy_world(priority, feasible, open_nodes, open_count, targets, auv_taken, node_taken,
+                  b: int) -> None:
+    """Greedy for world b: repeatedly take the highest remaining feasible (AUV, node) pair.
+
+    Only the nodes listed in ``open_nodes[b, :open_count[b]]`` (ascending) can be feasible.
+    Ties go to the lowest AUV index, then the lowest node index.
+    """
+    n_auvs = priority.shape[1]
+    targets[b, :] = NO_TARGET
     auv_taken[b, :] = False
     node_taken[b, :] = False
     for _ in range(n_auvs):
@@ -34,42 +43,66 @@ def _greedy_world(priority, feasible, targets, auv_taken, node_taken, b: int) ->
         for j in range(n_auvs):
             if auv_taken[b, j]:
                 continue
-            for m in range(n_nodes):
+            for i in range(open_count[b]):
+                m = open_nodes[b, i]
                 if feasible[b, j, m] and not node_taken[b, m] and priority[b, j, m] > best_value:
                     best_value = priority[b, j, m]
                     best_auv = j
                     best_node = m
         if best_auv < 0:
-            return
+            break
         targets[b, best_auv] = best_node
         auv_taken[b, best_auv] = True
         node_taken[b, best_node] = True
 
 
+@njit(cache=True, nogil=True)
+def _allocate_worlds(world_kernel, priority, feasible, open_nodes, open_count, targets,
+                     auv_taken, node_taken, start: int, stop: int) -> None:
+    for b in range(start, stop):
+        world_kernel(priority, feasible, open_nodes, open_count, targets, auv_taken,
+                     node_taken, b)
+
+
 @njit(cache=True)
-def _greedy_serial(priority, feasible, targets, auv_taken, node_taken) -> None:
-    for b in range(priority.shape[0]):
-        _greedy_world(priority, feasible, targets, auv_taken, node_taken, b)
+def _open_nodes(feasible, open_nodes, open_count) -> None:
+    """Nodes feasible for at least one AUV, ascending, per world."""
+    for b in range(feasible.shape[0]):
+        count = 0
+        for m in range(feasible.shape[2]):
+            for j in range(feasible.shape[1]):
+                if feasible[b, j, m]:
+                    open_nodes[b, count] = m
+                    count += 1
+                    break
+        open_count[b] = count
 
 
-@njit(cache=True, parallel=True)
-def _greedy_parallel(priority, feasible, targets, auv_taken, node_taken) -> None:
-    for b in prange(priority.shape[0]):
-        _greedy_world(priority, feasible, targets, auv_taken, node_taken, b)
+class CompiledAllocator:
+    """An allocator whose per-world kernel is compiled, so the core can fuse it into its step.
 
-
-def greedy_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
-    """Repeatedly take the highest-priority remaining (AUV, node) pair, in every world.
-
-    Ties go to the lowest AUV index, then the lowest node index.
+    ``world_kernel(priority, feasible, open_nodes, open_count, targets, auv_taken, node_taken,
+    b)`` writes the targets of world b; ``open_nodes[b, :open_count[b]]`` lists (ascending) the
+    nodes any AUV may take; ``auv_taken`` [B, N] and ``node_taken`` [B, M] are scratch space.
     """
-    batch, n_auvs, n_nodes = priority.shape
-    targets = np.full((batch, n_auvs), NO_TARGET, dtype=np.int64)
-    auv_taken = np.empty((batch, n_auvs), dtype=np.bool_)
-    node_taken = np.empty((batch, n_nodes), dtype=np.bool_)
-    kernel = _greedy_parallel if batch >= 64 else _greedy_serial
-    kernel(priority, feasible, targets, auv_taken, node_taken)
-    return targets
+
+    def __init__(self, world_kernel) -> None:
+        self.world_kernel = world_kernel
+
+    def __call__(self, priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+        batch, n_auvs, n_nodes = priority.shape
+        targets = np.empty((batch, n_auvs), dtype=np.int64)
+        auv_taken = np.empty((batch, n_auvs), dtype=np.bool_)
+        node_taken = np.empty((batch, n_nodes), dtype=np.bool_)
+        open_nodes = np.empty((batch, n_nodes), dtype=np.int64)
+        open_count = np.empty(batch, dtype=np.int64)
+        _open_nodes(feasible, open_nodes, open_count)
+        run_in_chunks(_allocate_worlds, batch, self.world_kernel, priority, feasible, open_nodes,
+                      open_count, targets, auv_taken, node_taken)
+        return targets
+
+
+greedy_allocation = CompiledAllocator(_greedy_world)
 
 
 def exact_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:

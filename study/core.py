@@ -8,7 +8,9 @@ starts), so stepping is deterministic and a batch of B worlds equals B separate 
 
 The step is compiled with numba: plain loops over worlds, AUVs and nodes, written next to the
 equations they implement (docs/design.md says why: both the one-world and the 1024-world speed
-targets are out of reach of array-at-a-time numpy). One step of one world, in order:
+targets are out of reach of array-at-a-time numpy). Large batches are split into ranges of
+worlds stepped on all cores at once (the compiled loops release the GIL). One step of one
+world, in order:
 
  1. action → commanded ground velocity u (speed from a0, heading a1·π); an AUV that is
     repairing holds station (u = 0);
@@ -33,16 +35,17 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-from study.allocation import NO_TARGET, get_allocator
+from study.threads import run_in_chunks
+
+from study.allocation import NO_TARGET, CompiledAllocator, get_allocator
 from study.config import ScenarioConfig
 from study.energy import drag_exponent, drag_power_coefficient, propulsion_power_w
 from study.nodes import repair_priority
 from study.ocean import CurrentField, current_at
 
 REWARD_TERMS = ("energy", "repair", "collision", "priority")
-PARALLEL_MIN_WORLDS = 64
 ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
 
 
@@ -96,7 +99,8 @@ class WorldArrays(NamedTuple):
     episode_return: np.ndarray  # [B, N]
     term_totals: np.ndarray  # [4, B, N] episode sums of the weighted reward terms
     team_repair_rate: np.ndarray  # [B] Σ_j μ_j after the last step
-    node_distance: np.ndarray  # [B, N, M] m
+    open_nodes: np.ndarray  # [B, M] indices of the damaged nodes nobody is repairing, first
+    open_count: np.ndarray  # [B] how many entries of open_nodes are valid
 
 
 class Params(NamedTuple):
@@ -113,7 +117,7 @@ class Params(NamedTuple):
     safety_distance: float
     border_margin: float
     power_coefficient: float
-    power_exponent: float
+    power_exponent: int
     hotel_power: float
     storage_max: float
     rate_max: float
@@ -146,7 +150,7 @@ def params_of(config: ScenarioConfig) -> Params:
         safety_distance=auv.safety_distance_m,
         border_margin=auv.border_margin_m,
         power_coefficient=drag_power_coefficient(config.energy),
-        power_exponent=float(drag_exponent(config.energy)),
+        power_exponent=drag_exponent(config.energy),
         hotel_power=config.energy.hotel_power_w,
         storage_max=nodes.storage_max,
         rate_max=nodes.transmission_rate_max,
@@ -245,13 +249,10 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
 
 
 @njit(cache=True, inline="always")
-def _node_distances(s: WorldArrays, b: int) -> None:
-    n_auvs, n_nodes = s.node_distance.shape[1], s.node_distance.shape[2]
-    for j in range(n_auvs):
-        for m in range(n_nodes):
-            dx = s.position[b, j, 0] - s.node_position[b, m, 0]
-            dy = s.position[b, j, 1] - s.node_position[b, m, 1]
-            s.node_distance[b, j, m] = math.sqrt(dx * dx + dy * dy)
+def _node_distance(s: WorldArrays, b: int, j: int, m: int) -> float:
+    dx = s.position[b, j, 0] - s.node_position[b, m, 0]
+    dy = s.position[b, j, 1] - s.node_position[b, m, 1]
+    return math.sqrt(dx * dx + dy * dy)
 
 
 @njit(cache=True, inline="always")
@@ -265,14 +266,13 @@ def _pair_distance(s: WorldArrays, b: int, j: int, k: int) -> float:
 def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
                 terminated, truncated, previous_target, priority, feasible, b: int) -> None:
     """Steps 1-8 for world b."""
-    _, n_auvs, n_nodes = s.node_distance.shape
+    n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
     dt = p.dt
     if True:  # (keeps the body's indentation of one world)
         # Steps 1-3: motion and energy.
         for j in range(n_auvs):
             _move_and_spend(s, p, vortices, background, actions, step_energy, b, j)
         s.t[b] += 1
-        _node_distances(s, b)
 
         # Step 4: repairs. Finish the ones in progress, then start new ones on arrival.
         for j in range(n_auvs):
@@ -284,7 +284,7 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
         for j in range(n_auvs):
             m = s.target[b, j]
             if (m >= 0 and not s.repairing[b, j] and s.damaged[b, m]
-                    and s.node_distance[b, j, m] <= p.repair_radius):
+                    and _node_distance(s, b, j, m) <= p.repair_radius):
                 s.repairing[b, j] = True
                 s.repair_left[b, j] = p.repair_time
                 if p.repair_time <= 0.0:
@@ -333,8 +333,10 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
             # R4 (Eq. 18): 1/(D + o) within d_r of the target that was being approached.
             m = previous_target[b, j]
             r_priority = 0.0
-            if m >= 0 and s.node_distance[b, j, m] <= p.priority_radius:
-                r_priority = p.w_priority / (s.node_distance[b, j, m] + p.priority_offset)
+            if m >= 0:
+                distance = _node_distance(s, b, j, m)
+                if distance <= p.priority_radius:
+                    r_priority = p.w_priority / (distance + p.priority_offset)
             terms[PRIORITY, b, j] = r_priority
             reward = 0.0
             for term in range(4):
@@ -358,49 +360,67 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
         _priorities_world(s, p, priority, feasible, b)
 
 
-@njit(cache=True)
-def _step_serial(s, p, vortices, background, actions, rewards, terms, step_energy,
-                 terminated, truncated, previous_target, priority, feasible) -> None:
-    for b in range(s.t.shape[0]):
+@njit(cache=True, nogil=True)
+def _step_worlds(s, p, vortices, background, actions, rewards, terms, step_energy,
+                 terminated, truncated, previous_target, priority, feasible,
+                 start: int, stop: int) -> None:
+    """Steps 1-8 for worlds start … stop − 1 (threads share the batch by ranges)."""
+    for b in range(start, stop):
         _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
                     terminated, truncated, previous_target, priority, feasible, b)
 
 
-@njit(cache=True, parallel=True)
-def _step_parallel(s, p, vortices, background, actions, rewards, terms, step_energy,
-                   terminated, truncated, previous_target, priority, feasible) -> None:
-    for b in prange(s.t.shape[0]):
+@njit(cache=True, nogil=True)
+def _step_allocate_observe(s, p, vortices, background, actions, rewards, terms, step_energy,
+                           terminated, truncated, previous_target, priority, feasible,
+                           allocate_world, new_target, auv_taken, node_taken, obs,
+                           start: int, stop: int) -> None:
+    """The whole step for worlds start … stop − 1 with a compiled allocator, in one pass."""
+    for b in range(start, stop):
         _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
                     terminated, truncated, previous_target, priority, feasible, b)
+        allocate_world(priority, feasible, s.open_nodes, s.open_count, new_target, auv_taken,
+                       node_taken, b)
+        _observe_world(s, p, new_target, obs, b)
 
 
 @njit(cache=True, inline="always")
 def _priorities_world(s, p, priority, feasible, b: int) -> None:
-    """Eq. 2 for every free AUV × unclaimed damaged node; other pairs are marked infeasible."""
-    _, n_auvs, n_nodes = s.node_distance.shape
+    """Eq. 2 for every free AUV × open node (damaged, nobody repairing it).
+
+    Lists the open nodes in ``s.open_nodes``; only the pairs of free AUVs and open nodes are
+    feasible, and only their priorities are written.
+    """
+    n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
+    count = 0
     for m in range(n_nodes):
-        open_node = s.damaged[b, m]
         for j in range(n_auvs):
-            if s.repairing[b, j] and s.target[b, j] == m:
-                open_node = False  # claimed by the AUV repairing it
-        if not open_node:
-            for j in range(n_auvs):
-                feasible[b, j, m] = False
+            feasible[b, j, m] = False
+        if not s.damaged[b, m]:
             continue
-        # The node's part of Eq. 2 once, then −ξ d for each AUV.
+        claimed = False
+        for j in range(n_auvs):
+            claimed |= s.repairing[b, j] and s.target[b, j] == m
+        if claimed:
+            continue
+        s.open_nodes[b, count] = m
+        count += 1
+        # The node's part of Eq. 2 once, then −ξ d for each free AUV.
         urgency = repair_priority(
             p.storage_max - s.backlog[b, m], _transmission_rate(s, p, b, m), 0.0,
             p.storage_max, p.epsilon, p.epsilon_prime, p.xi,
         )
         for j in range(n_auvs):
-            feasible[b, j, m] = not s.repairing[b, j]
-            priority[b, j, m] = urgency - p.xi * s.node_distance[b, j, m]
+            if not s.repairing[b, j]:
+                feasible[b, j, m] = True
+                priority[b, j, m] = urgency - p.xi * _node_distance(s, b, j, m)
+    s.open_count[b] = count
 
 
 @njit(cache=True, inline="always")
 def _observe_world(s, p, new_target, obs, b: int) -> None:
     """Adopt the allocator's targets (an AUV that is repairing keeps its own), then observe."""
-    _, n_auvs, n_nodes = s.node_distance.shape
+    n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
     diagonal = math.sqrt(p.width * p.width + p.height * p.height)
     if True:  # (keeps the body's indentation of one world)
         damaged_count = 0
@@ -444,15 +464,9 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                 o[i] = min(max(o[i], -1.0), 1.0)
 
 
-@njit(cache=True)
-def _observe_serial(s, p, new_target, obs) -> None:
-    for b in range(s.t.shape[0]):
-        _observe_world(s, p, new_target, obs, b)
-
-
-@njit(cache=True, parallel=True)
-def _observe_parallel(s, p, new_target, obs) -> None:
-    for b in prange(s.t.shape[0]):
+@njit(cache=True, nogil=True)
+def _observe_worlds(s, p, new_target, obs, start: int, stop: int) -> None:
+    for b in range(start, stop):
         _observe_world(s, p, new_target, obs, b)
 
 
@@ -464,7 +478,7 @@ def _priorities_all(s, p, priority, feasible) -> None:
 
 @njit(cache=True)
 def _prepare_world(s, vortices, background, collision_distance: float, b: int) -> None:
-    """Derived state of a freshly drawn world: local current, contacts, node distances."""
+    """Derived state of a freshly drawn world: local current and contacts."""
     n_auvs = s.position.shape[1]
     for j in range(n_auvs):
         u, v = current_at(s.position[b, j, 0], s.position[b, j, 1], vortices, background)
@@ -472,7 +486,6 @@ def _prepare_world(s, vortices, background, collision_distance: float, b: int) -
         s.current_here[b, j, 1] = v
         for k in range(n_auvs):
             s.in_contact[b, j, k] = k != j and _pair_distance(s, b, j, k) < collision_distance
-    _node_distances(s, b)
 
 
 # ------------------------------------------------------------------------------ the core
@@ -517,7 +530,8 @@ class NodeRepairCore:
             episode_return=np.zeros((B, N)),
             term_totals=np.zeros((4, B, N)),
             team_repair_rate=np.zeros(B),
-            node_distance=np.zeros((B, N, M)),
+            open_nodes=np.zeros((B, M), dtype=np.int64),
+            open_count=np.zeros(B, dtype=np.int64),
         )
         # Output buffers, reused every step (results are copied out).
         self._obs = np.zeros((B, N, self.layout.size), dtype=np.float32)
@@ -530,11 +544,9 @@ class NodeRepairCore:
         self._feasible = np.zeros((B, N, M), dtype=np.bool_)
         self._actions = np.zeros((B, N, 2))
         self._previous_target = np.zeros((B, N), dtype=np.int64)
-        # Two cores pay off only when there is enough work to share; below this many worlds
-        # the thread start-up costs more than it saves.
-        parallel = B >= PARALLEL_MIN_WORLDS
-        self._step_kernel = _step_parallel if parallel else _step_serial
-        self._observe_kernel = _observe_parallel if parallel else _observe_serial
+        self._new_target = np.zeros((B, N), dtype=np.int64)  # allocator scratch space
+        self._auv_taken = np.zeros((B, N), dtype=np.bool_)
+        self._node_taken = np.zeros((B, M), dtype=np.bool_)
 
     def __getattr__(self, name: str):
         # Read access to the state arrays by name: core.position, core.damaged, ...
@@ -640,13 +652,21 @@ class NodeRepairCore:
     def step(self, actions: np.ndarray) -> StepOutput:
         """Advance every world by dt. ``actions`` [B, N, 2] in [-1, 1]: (speed, heading)."""
         self._actions[...] = actions
-        self._step_kernel(
+        step_args = (
             self.state, self.params, self.current.vortex_table, self.current.background,
             self._actions, self._rewards, self._terms, self._step_energy,
             self._terminated, self._truncated, self._previous_target,
             self._priority, self._feasible,
         )
-        observations = self._finish_step()
+        if isinstance(self.allocate, CompiledAllocator):
+            # One pass per world: step, allocate, observe (one hand-off to the threads).
+            run_in_chunks(_step_allocate_observe, self.batch_size, *step_args,
+                          self.allocate.world_kernel, self._new_target, self._auv_taken,
+                          self._node_taken, self._obs)
+            observations = self._obs.copy()
+        else:
+            run_in_chunks(_step_worlds, self.batch_size, *step_args)
+            observations = self._finish_step()
         terms = self._terms.copy()
         return StepOutput(
             observations=observations,
@@ -660,5 +680,6 @@ class NodeRepairCore:
     def _finish_step(self) -> np.ndarray:
         """Allocate targets (Eqs. 12-13) from the priorities just computed, then observe."""
         new_target = self.allocate(self._priority, self._feasible)
-        self._observe_kernel(self.state, self.params, new_target, self._obs)
+        run_in_chunks(_observe_worlds, self.batch_size, self.state, self.params, new_target,
+                      self._obs)
         return self._obs.copy()

@@ -1,0 +1,179 @@
+"""The batched core: equal to separate worlds, reproducible, and correct event by event."""
+
+import numpy as np
+import pytest
+
+from study.config import load_scenario
+from study.core import NodeRepairCore
+from study.env import parallel_env
+from study.policies import GreedyController
+
+from .worlds import action_for, placed_core, still_water
+
+
+def rollout(core: NodeRepairCore, steps: int, action_seed: int):
+    rng = np.random.default_rng(action_seed)
+    trace = []
+    for _ in range(steps):
+        out = core.step(rng.uniform(-1, 1, size=(core.batch_size, core.n_auvs, 2)))
+        trace.append(out)
+    return trace
+
+
+@pytest.mark.parametrize("batch", [3, 70])  # 70 exercises the two-core kernels
+def test_batched_core_equals_separate_worlds(preset, batch):
+    config = load_scenario(preset, max_steps=120)
+    seeds = list(range(100, 100 + batch))
+    batched = NodeRepairCore(config, batch)
+    obs_b = batched.reset(seeds)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(120, batch, config.n_auvs, 2))
+    singles = [NodeRepairCore(config, 1) for _ in seeds]
+    obs_s = [core.reset([seed]) for core, seed in zip(singles, seeds, strict=True)]
+    for w in range(batch):
+        np.testing.assert_array_equal(obs_b[w], obs_s[w][0])
+    for t in range(120):
+        out_b = batched.step(actions[t])
+        for w, core in enumerate(singles):
+            out_s = core.step(actions[t, w][None])
+            np.testing.assert_array_equal(out_b.observations[w], out_s.observations[0])
+            np.testing.assert_array_equal(out_b.rewards[w], out_s.rewards[0])
+            np.testing.assert_array_equal(out_b.energy_j[w], out_s.energy_j[0])
+            assert out_b.terminated[w] == out_s.terminated[0]
+            assert out_b.truncated[w] == out_s.truncated[0]
+    for w, core in enumerate(singles):
+        np.testing.assert_array_equal(batched.repaired[w], core.repaired[0])
+        np.testing.assert_array_equal(batched.energy[w], core.energy[0])
+
+
+def test_parallel_env_is_the_core_with_one_world(preset):
+    env = parallel_env(preset, max_steps=50)
+    core = NodeRepairCore(env.config, 1)
+    observations, _ = env.reset(seed=11)
+    core_obs = core.reset([np.random.default_rng(11)])
+    np.testing.assert_array_equal(np.stack([observations[a] for a in env.agents]), core_obs[0])
+    rng = np.random.default_rng(1)
+    while env.agents:
+        actions = rng.uniform(-1, 1, size=(env.config.n_auvs, 2)).astype(np.float32)
+        observations, rewards, *_ = env.step(dict(zip(env.agents, actions, strict=True)))
+        out = core.step(actions[None])
+        np.testing.assert_array_equal(np.stack(list(observations.values())), out.observations[0])
+        np.testing.assert_array_equal(list(rewards.values()), out.rewards[0])
+
+
+def test_same_seed_same_episode_different_seed_different_episode(preset):
+    config = load_scenario(preset, max_steps=200)
+    runs = []
+    for seed in (7, 7, 8):
+        core = NodeRepairCore(config, 2)
+        core.reset([seed, seed + 1])
+        trace = rollout(core, 200, action_seed=0)
+        runs.append(np.stack([o.rewards for o in trace]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+
+
+def test_reset_worlds_leaves_the_others_alone():
+    config = load_scenario("turbulent")
+    core = NodeRepairCore(config, 3)
+    core.reset([1, 2, 3])
+    rollout(core, 30, action_seed=4)
+    before = {name: getattr(core.state, name).copy() for name in core.state._fields}
+    core.reset_worlds(np.array([1]), [99])
+    for name, value in before.items():
+        now = getattr(core.state, name)
+        if name == "term_totals":
+            np.testing.assert_array_equal(now[:, [0, 2]], value[:, [0, 2]])
+        else:
+            np.testing.assert_array_equal(now[[0, 2]], value[[0, 2]], err_msg=name)
+    assert core.t[1] == 0 and core.t[0] == 30
+
+
+def test_greedy_controller_repairs_everything_and_the_episode_terminates(preset):
+    config = load_scenario(preset, nodes__failure_rate_per_s=0.0)
+    core = NodeRepairCore(config, 4)
+    observations = core.reset([0, 1, 2, 3])
+    controller = GreedyController(config)
+    done = np.zeros(4, dtype=bool)
+    for _ in range(config.max_steps):
+        out = core.step(controller.act(observations))
+        observations = out.observations
+        assert not (out.terminated & out.truncated).any()
+        done |= out.terminated
+        if done.all():
+            break
+    assert done.all()
+    np.testing.assert_array_equal(core.repaired.sum(axis=1), core.to_repair)
+    assert (core.to_repair == config.n_damaged_at_reset).all()
+
+
+def test_repair_takes_the_repair_time_and_counts_for_its_auv():
+    config = still_water(n_auvs=2, nodes__repair_time_s=3.0)
+    n = config.n_nodes
+    nodes = [(60.0, 100.0)] + [(20.0 + 5 * i, 20.0) for i in range(n - 1)]
+    core = placed_core(config, [(50.0, 100.0), (180.0, 180.0)], nodes,
+                       [True] + [False] * (n - 1))
+    assert core.target[0, 0] == 0 and core.target[0, 1] == -1  # one damaged node, nearer AUV
+    go = np.array([[action_for(config, 2.0, 0.0), action_for(config, 0.0, 0.0)]])
+    steps = 0
+    while not core.repairing[0, 0]:
+        core.step(go)
+        steps += 1
+    assert steps == 2  # 50 → 52 → 54 m, within 6 m of the node at 60 m
+    for _ in range(2):
+        core.step(go)
+        assert core.damaged[0, 0] and core.repairing[0, 0]
+    out = core.step(go)
+    assert not core.damaged[0, 0]
+    assert core.repaired[0].tolist() == [1, 0]
+    assert core.repair_rate_per_auv()[0].tolist() == [1.0, 0.0]
+    assert out.terminated[0]  # nothing left to repair, no failures scheduled
+
+
+def test_collisions_count_once_per_approach():
+    config = still_water(nodes__damaged_fraction=0.0)
+    core = placed_core(config, [(100.0, 100.0), (110.0, 100.0)])
+    towards = np.array([[action_for(config, 1.0, 0.0), action_for(config, 1.0, np.pi)]])
+    away = np.array([[action_for(config, 1.0, np.pi), action_for(config, 1.0, 0.0)]])
+    hold = np.array([[action_for(config, 0.0, 0.0)] * 2])
+    for _ in range(3):  # 10 → 8 → 6 → 4 m: contact on the third step
+        core.step(towards)
+    assert core.collisions[0].tolist() == [1, 1]
+    for _ in range(5):  # staying in contact is the same collision
+        core.step(hold)
+    assert core.collisions[0].tolist() == [1, 1]
+    for _ in range(3):
+        core.step(away)
+    for _ in range(3):
+        core.step(towards)
+    assert core.collisions[0].tolist() == [2, 2]
+
+
+def test_safety_term_is_zero_beyond_the_safety_distance():
+    config = still_water(nodes__damaged_fraction=0.0)
+    hold = np.array([[action_for(config, 0.0, 0.0)] * 2])
+    far = placed_core(config, [(100.0, 100.0), (112.0, 100.0)]).step(hold)
+    assert far.reward_terms["collision"][0].tolist() == [0.0, 0.0]
+    near = placed_core(config, [(100.0, 100.0), (104.0, 100.0)]).step(hold)
+    # Eq. 17: 2 · (min(d, d_s)/d_s − 1) with d = 4, d_s = 10.
+    np.testing.assert_allclose(near.reward_terms["collision"][0], 2 * (0.4 - 1.0))
+
+
+def test_failures_during_the_episode_raise_the_repair_count():
+    config = load_scenario("calm", nodes__failure_rate_per_s=0.01)
+    core = NodeRepairCore(config, 8)
+    core.reset(list(range(8)))
+    before = core.to_repair.copy()
+    rollout(core, 300, action_seed=0)
+    assert (core.to_repair > before).all()
+
+
+def test_level_repair_reward_is_paid_to_the_time_limit_on_termination():
+    config = still_water(n_auvs=1, nodes__repair_time_s=0.0, max_steps=100)
+    n = config.n_nodes
+    core = placed_core(config, [(100.0, 100.0)], [(100.0, 100.0)] * n,
+                       [True] + [False] * (n - 1))
+    out = core.step(np.array([[action_for(config, 0.0, 0.0)]]))
+    assert out.terminated[0]
+    # μ = 1 reached at t = 1 and held for the 99 steps saved, plus this step's own level.
+    assert out.reward_terms["repair"][0, 0] == pytest.approx(5.0 * (1 + 99))
