@@ -14,9 +14,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
 from scipy.optimize import linear_sum_assignment
 
+from study.kernels import world_helper, world_kernel
 from study.threads import run_in_chunks
 
 Allocator = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -24,7 +24,7 @@ Allocator = Callable[[np.ndarray, np.ndarray], np.ndarray]
 NO_TARGET = -1
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _greedy_world(priority, feasible, open_nodes, open_count, targets, auv_taken, node_taken,
                   b: int) -> None:
     """Greedy for world b: repeatedly take the highest remaining feasible (AUV, node) pair.
@@ -56,15 +56,15 @@ def _greedy_world(priority, feasible, open_nodes, open_count, targets, auv_taken
         node_taken[b, best_node] = True
 
 
-@njit(cache=True, nogil=True)
-def _allocate_worlds(world_kernel, priority, feasible, open_nodes, open_count, targets,
-                     auv_taken, node_taken, start: int, stop: int) -> None:
+@world_kernel
+def _greedy_worlds(priority, feasible, open_nodes, open_count, targets, auv_taken, node_taken,
+                   start: int, stop: int) -> None:
     for b in range(start, stop):
-        world_kernel(priority, feasible, open_nodes, open_count, targets, auv_taken,
-                     node_taken, b)
+        _greedy_world(priority, feasible, open_nodes, open_count, targets, auv_taken,
+                      node_taken, b)
 
 
-@njit(cache=True)
+@world_kernel
 def _open_nodes(feasible, open_nodes, open_count) -> None:
     """Nodes feasible for at least one AUV, ascending, per world."""
     for b in range(feasible.shape[0]):
@@ -78,31 +78,22 @@ def _open_nodes(feasible, open_nodes, open_count) -> None:
         open_count[b] = count
 
 
-class CompiledAllocator:
-    """An allocator whose per-world kernel is compiled, so the core can fuse it into its step.
+def greedy_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Repeatedly take the highest-priority remaining feasible (AUV, node) pair, per world.
 
-    ``world_kernel(priority, feasible, open_nodes, open_count, targets, auv_taken, node_taken,
-    b)`` writes the targets of world b; ``open_nodes[b, :open_count[b]]`` lists (ascending) the
-    nodes any AUV may take; ``auv_taken`` [B, N] and ``node_taken`` [B, M] are scratch space.
+    Ties go to the lowest AUV index, then the lowest node index. (The core runs the same
+    compiled ``_greedy_world`` fused into its step instead of calling this.)
     """
-
-    def __init__(self, world_kernel) -> None:
-        self.world_kernel = world_kernel
-
-    def __call__(self, priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
-        batch, n_auvs, n_nodes = priority.shape
-        targets = np.empty((batch, n_auvs), dtype=np.int64)
-        auv_taken = np.empty((batch, n_auvs), dtype=np.bool_)
-        node_taken = np.empty((batch, n_nodes), dtype=np.bool_)
-        open_nodes = np.empty((batch, n_nodes), dtype=np.int64)
-        open_count = np.empty(batch, dtype=np.int64)
-        _open_nodes(feasible, open_nodes, open_count)
-        run_in_chunks(_allocate_worlds, batch, self.world_kernel, priority, feasible, open_nodes,
-                      open_count, targets, auv_taken, node_taken)
-        return targets
-
-
-greedy_allocation = CompiledAllocator(_greedy_world)
+    batch, n_auvs, n_nodes = priority.shape
+    targets = np.empty((batch, n_auvs), dtype=np.int64)
+    auv_taken = np.empty((batch, n_auvs), dtype=np.bool_)
+    node_taken = np.empty((batch, n_nodes), dtype=np.bool_)
+    open_nodes = np.empty((batch, n_nodes), dtype=np.int64)
+    open_count = np.empty(batch, dtype=np.int64)
+    _open_nodes(feasible, open_nodes, open_count)
+    run_in_chunks(_greedy_worlds, batch, priority, feasible, open_nodes, open_count, targets,
+                  auv_taken, node_taken)
+    return targets
 
 
 def exact_allocation(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:

@@ -35,15 +35,14 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
-from study.threads import run_in_chunks
-
-from study.allocation import NO_TARGET, CompiledAllocator, get_allocator
+from study.allocation import NO_TARGET, _greedy_world, get_allocator, greedy_allocation
 from study.config import ScenarioConfig
 from study.energy import drag_exponent, drag_power_coefficient, propulsion_power_w
+from study.kernels import world_helper, world_kernel
 from study.nodes import repair_priority
 from study.ocean import CurrentField, current_at
+from study.threads import run_in_chunks
 
 REWARD_TERMS = ("energy", "repair", "collision", "priority")
 ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
@@ -185,13 +184,13 @@ class StepOutput(NamedTuple):
 # The helpers are inlined: passing the whole state tuple to a real call per node would copy it.
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _transmission_rate(s: WorldArrays, p: Params, b: int, m: int) -> float:
     """ℓ_i: the full rate when healthy, the kept fraction of it when damaged."""
     return p.rate_max * s.severity[b, m] if s.damaged[b, m] else p.rate_max
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _finish_repair(s: WorldArrays, b: int, j: int) -> None:
     s.damaged[b, s.target[b, j]] = False
     s.repaired[b, j] += 1
@@ -199,7 +198,7 @@ def _finish_repair(s: WorldArrays, b: int, j: int) -> None:
     s.target[b, j] = -1
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j: int) -> None:
     """Steps 1-3 for AUV j of world b: motion under the current, then Eqs. 5-7."""
     dt = p.dt
@@ -248,21 +247,21 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
     s.current_here[b, j, 1] = cy1
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _node_distance(s: WorldArrays, b: int, j: int, m: int) -> float:
     dx = s.position[b, j, 0] - s.node_position[b, m, 0]
     dy = s.position[b, j, 1] - s.node_position[b, m, 1]
     return math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _pair_distance(s: WorldArrays, b: int, j: int, k: int) -> float:
     dx = s.position[b, j, 0] - s.position[b, k, 0]
     dy = s.position[b, j, 1] - s.position[b, k, 1]
     return math.sqrt(dx * dx + dy * dy)
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
                 terminated, truncated, previous_target, priority, feasible, b: int) -> None:
     """Steps 1-8 for world b."""
@@ -360,7 +359,7 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
         _priorities_world(s, p, priority, feasible, b)
 
 
-@njit(cache=True, nogil=True)
+@world_kernel
 def _step_worlds(s, p, vortices, background, actions, rewards, terms, step_energy,
                  terminated, truncated, previous_target, priority, feasible,
                  start: int, stop: int) -> None:
@@ -370,21 +369,20 @@ def _step_worlds(s, p, vortices, background, actions, rewards, terms, step_energ
                     terminated, truncated, previous_target, priority, feasible, b)
 
 
-@njit(cache=True, nogil=True)
-def _step_allocate_observe(s, p, vortices, background, actions, rewards, terms, step_energy,
-                           terminated, truncated, previous_target, priority, feasible,
-                           allocate_world, new_target, auv_taken, node_taken, obs,
-                           start: int, stop: int) -> None:
-    """The whole step for worlds start … stop − 1 with a compiled allocator, in one pass."""
+@world_kernel
+def _step_greedy_observe(s, p, vortices, background, actions, rewards, terms, step_energy,
+                         terminated, truncated, previous_target, priority, feasible,
+                         new_target, auv_taken, node_taken, obs, start: int, stop: int) -> None:
+    """The whole step for worlds start … stop − 1 with the greedy allocator, in one pass."""
     for b in range(start, stop):
         _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
                     terminated, truncated, previous_target, priority, feasible, b)
-        allocate_world(priority, feasible, s.open_nodes, s.open_count, new_target, auv_taken,
-                       node_taken, b)
+        _greedy_world(priority, feasible, s.open_nodes, s.open_count, new_target, auv_taken,
+                      node_taken, b)
         _observe_world(s, p, new_target, obs, b)
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _priorities_world(s, p, priority, feasible, b: int) -> None:
     """Eq. 2 for every free AUV × open node (damaged, nobody repairing it).
 
@@ -417,7 +415,7 @@ def _priorities_world(s, p, priority, feasible, b: int) -> None:
     s.open_count[b] = count
 
 
-@njit(cache=True, inline="always")
+@world_helper
 def _observe_world(s, p, new_target, obs, b: int) -> None:
     """Adopt the allocator's targets (an AUV that is repairing keeps its own), then observe."""
     n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
@@ -464,19 +462,19 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                 o[i] = min(max(o[i], -1.0), 1.0)
 
 
-@njit(cache=True, nogil=True)
+@world_kernel
 def _observe_worlds(s, p, new_target, obs, start: int, stop: int) -> None:
     for b in range(start, stop):
         _observe_world(s, p, new_target, obs, b)
 
 
-@njit(cache=True)
+@world_kernel
 def _priorities_all(s, p, priority, feasible) -> None:
     for b in range(s.t.shape[0]):
         _priorities_world(s, p, priority, feasible, b)
 
 
-@njit(cache=True)
+@world_kernel
 def _prepare_world(s, vortices, background, collision_distance: float, b: int) -> None:
     """Derived state of a freshly drawn world: local current and contacts."""
     n_auvs = s.position.shape[1]
@@ -658,11 +656,10 @@ class NodeRepairCore:
             self._terminated, self._truncated, self._previous_target,
             self._priority, self._feasible,
         )
-        if isinstance(self.allocate, CompiledAllocator):
+        if self.allocate is greedy_allocation:
             # One pass per world: step, allocate, observe (one hand-off to the threads).
-            run_in_chunks(_step_allocate_observe, self.batch_size, *step_args,
-                          self.allocate.world_kernel, self._new_target, self._auv_taken,
-                          self._node_taken, self._obs)
+            run_in_chunks(_step_greedy_observe, self.batch_size, *step_args,
+                          self._new_target, self._auv_taken, self._node_taken, self._obs)
             observations = self._obs.copy()
         else:
             run_in_chunks(_step_worlds, self.batch_size, *step_args)

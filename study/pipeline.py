@@ -9,10 +9,10 @@ from __future__ import annotations
 import csv
 import io
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
-import tomllib
 from pydantic import Field, ValidationError, field_validator
 
 from study.config import (
