@@ -138,7 +138,6 @@ def get_allocator(name: str) -> Allocator:
 
 def assignment_value(priority: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Summed priority of an assignment, per world: [B]."""
-    batch, n_auvs, _ = priority.shape
     assigned = targets >= 0
     picked = np.take_along_axis(priority, np.maximum(targets, 0)[..., None], axis=2)[..., 0]
     return np.where(assigned, picked, 0.0).sum(axis=1)

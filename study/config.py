@@ -228,6 +228,14 @@ def _build_nested(parts: list[str], value: Any) -> dict[str, Any]:
     return {parts[0]: _build_nested(parts[1:], value)}
 
 
+def _nested_model(annotation: Any) -> type[BaseModel] | None:
+    """The model a field holds, directly or as the items of a tuple (the vortices)."""
+    for candidate in (annotation, *(getattr(annotation, "__args__", ()) or ())):
+        if isinstance(candidate, type) and issubclass(candidate, BaseModel):
+            return candidate
+    return None
+
+
 def _constraint_text(model: type[BaseModel], loc: tuple[str | int, ...]) -> str:
     """Describe the allowed range of the field at ``loc``, e.g. ``1 <= n_auvs <= 10``."""
     current: Any = model
@@ -238,11 +246,7 @@ def _constraint_text(model: type[BaseModel], loc: tuple[str | int, ...]) -> str:
         if not isinstance(part, str) or part not in current.model_fields:
             return ""
         field = current.model_fields[part]
-        annotation = field.annotation
-        # Descend into nested models and into tuples of models (vortices).
-        args = getattr(annotation, "__args__", ()) or ()
-        nested = [a for a in (annotation, *args) if isinstance(a, type) and issubclass(a, BaseModel)]
-        current = nested[0] if nested else annotation
+        current = _nested_model(field.annotation) or field.annotation
     if field is None:
         return ""
     low = high = None
@@ -294,12 +298,9 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[st
         field = current.model_fields.get(part)
         if field is None:
             return []
-        annotation = field.annotation
-        args = getattr(annotation, "__args__", ()) or ()
-        nested = [a for a in (annotation, *args) if isinstance(a, type) and issubclass(a, BaseModel)]
-        if not nested:
+        current = _nested_model(field.annotation)
+        if current is None:
             return []
-        current = nested[0]
     return sorted(current.model_fields)
 
 

@@ -47,7 +47,7 @@ repaired and counted for that AUV.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -61,7 +61,11 @@ from study.metrics import episode_metrics
 class NodeRepairParallelEnv(ParallelEnv):
     """The node-repair world for N AUVs, one world of the batched core."""
 
-    metadata = {"name": "node_repair_v0", "render_modes": [], "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "node_repair_v0",
+        "render_modes": [],
+        "is_parallelizable": True,
+    }
 
     def __init__(self, config: ScenarioConfig) -> None:
         self.config = config

@@ -46,7 +46,8 @@ def mean_and_ci(values: list[float], level: float = 0.95) -> tuple[float, float,
     mean = float(data.mean())
     if data.size < 2:
         return mean, math.nan, math.nan
-    half = float(stats.t.ppf(0.5 + level / 2, data.size - 1) * data.std(ddof=1) / math.sqrt(data.size))
+    t_quantile = stats.t.ppf(0.5 + level / 2, data.size - 1)
+    half = float(t_quantile * data.std(ddof=1) / math.sqrt(data.size))
     return mean, mean - half, mean + half
 
 
@@ -128,8 +129,8 @@ def write_report(out_dir: Path, study_config) -> Path:
         "",
         "## Provenance",
         "",
-        f"- Study config: `study.toml`; scenario configs: `scenarios/*.toml` (beside this file).",
-        f"- Per-episode results: `episodes.csv`; per-seed results: `results.csv`.",
+        "- Study config: `study.toml`; scenario configs: `scenarios/*.toml` (beside this file).",
+        "- Per-episode results: `episodes.csv`; per-seed results: `results.csv`.",
         f"- Code: git commit {_git_commit()}.",
         f"- Packages: {_versions()}.",
         "",

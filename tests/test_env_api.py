@@ -37,12 +37,12 @@ def test_info_schema_every_step_and_metrics_at_the_end(preset):
     observations, infos = env.reset(seed=5)
     assert set(observations) == set(env.possible_agents)
     for info in infos.values():
-        assert STEP_INFO_KEYS <= set(info)
+        assert set(info) >= STEP_INFO_KEYS
     while env.agents:
         actions = {a: env.action_space(a).sample() for a in env.agents}
-        observations, rewards, terminations, truncations, infos = env.step(actions)
+        observations, rewards, _, truncations, infos = env.step(actions)
         for agent, info in infos.items():
-            assert STEP_INFO_KEYS <= set(info)
+            assert set(info) >= STEP_INFO_KEYS
             assert set(info["reward_terms"]) == {"energy", "repair", "collision", "priority"}
             assert sum(info["reward_terms"].values()) == pytest.approx(rewards[agent])
             assert info["energy_j"] >= 0.0

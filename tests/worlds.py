@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from study.config import ScenarioConfig, load_scenario
 from study.core import NodeRepairCore
 

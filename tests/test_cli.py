@@ -1,0 +1,96 @@
+"""The command line, run as a real process: smoke runs and bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "study", *args], capture_output=True, text=True, timeout=300,
+        cwd=cwd or ROOT,
+    )
+
+
+def test_run_smoke_writes_metrics_and_config(tmp_path):
+    out = tmp_path / "run"
+    result = cli("run", "--scenario", "turbulent", "--set", "max_steps=50", "--episodes", "2",
+                 "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "repair_rate" in result.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["scenario"] == "turbulent" and len(metrics["episodes"]) == 2
+    assert "max_steps = 50" in (out / "scenario.toml").read_text()
+
+
+def test_study_smoke_writes_results_and_report(tmp_path):
+    result = cli("study", "--name", "smoke", "--seeds", "0,1", "--episodes", "2",
+                 "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    folder = tmp_path / "smoke"
+    with (folder / "results.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0]) == ["method", "scenario", "seed", "cumulative_reward", "repair_rate",
+                             "energy_kj", "collisions", "net_profit", "episodes"]
+    assert len(rows) == 2 * 2 * 2  # methods × scenarios × seeds
+    assert {r["method"] for r in rows} == {"random", "greedy controller"}
+    report = (folder / "report.md").read_text()
+    assert "## Scenario `turbulent`" in report and "Table I" in report
+    assert (folder / "study.toml").exists() and (folder / "scenarios" / "calm.toml").exists()
+    assert not list(folder.rglob("*.tmp"))
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        ("n_auvs = 11\n", "broken.toml: n_auvs = 11"),
+        ("[nodes]\nrepair_radius_m = -3\n", "nodes.repair_radius_m = -3"),
+        ("[energy]\nwatts = 3\n", "unknown key 'energy.watts'"),
+        ("n_auvs = = 2\n", "broken.toml: invalid TOML"),
+    ],
+)
+def test_bad_scenario_file_is_one_line_exit_2_and_writes_nothing(tmp_path, content, expected):
+    broken = tmp_path / "broken.toml"
+    broken.write_text(content)
+    out = tmp_path / "out"
+    result = cli("run", "--scenario", str(broken), "--out", str(out))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+    assert expected in lines[0]
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (("run", "--set", "n_nodes=0"), "n_nodes = 0"),
+        (("run", "--set", "n_auvs"), "must look like key=value"),
+        (("run", "--method", "telepathy"), "unknown method 'telepathy'"),
+        (("run", "--scenario", "stormy"), "unknown scenario 'stormy'"),
+        (("study", "--seeds", "a,b"), "--seeds must be comma-separated integers"),
+        (("study", "--methods", "random,oracle"), "unknown method 'oracle'"),
+        (("study", "--scenarios", "calm,missing.toml"), "missing.toml: no such scenario file"),
+        (("study", "--name", "../escape"), "name = '../escape'"),
+    ],
+)
+def test_bad_arguments_are_one_line_exit_2(tmp_path, args, expected):
+    result = cli(*args, "--out", str(tmp_path / "out"))
+    assert result.returncode == 2, result.stdout
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert expected in lines[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_scenario_command_prints_the_resolved_config():
+    result = cli("scenario", "--scenario", "turbulent", "--set", "n_auvs=3")
+    assert result.returncode == 0
+    assert "n_auvs = 3" in result.stdout and "[[current.vortices]]" in result.stdout
