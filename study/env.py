@@ -82,6 +82,7 @@ class NodeRepairParallelEnv(ParallelEnv):
             a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
         }
         self._actions = np.zeros((1, config.n_auvs, 2))
+        self._last_observations = np.zeros((config.n_auvs, obs_dim), dtype=np.float32)
         self.np_random = np.random.default_rng()
 
     def observation_space(self, agent: str) -> spaces.Box:
@@ -96,6 +97,7 @@ class NodeRepairParallelEnv(ParallelEnv):
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
         observations = self.core.reset([self.np_random])[0]
+        self._last_observations = observations
         self.agents = list(self.possible_agents)
         infos = self._infos(None, np.zeros((1, self.config.n_auvs)))
         return dict(zip(self.agents, observations, strict=True)), infos
@@ -112,6 +114,7 @@ class NodeRepairParallelEnv(ParallelEnv):
         for j, agent in enumerate(self.possible_agents):
             self._actions[0, j] = actions[agent]
         out = self.core.step(self._actions)
+        self._last_observations = out.observations[0]
         agents = self.agents
         observations = dict(zip(agents, out.observations[0], strict=True))
         rewards = dict(zip(agents, out.rewards[0].tolist(), strict=True))
@@ -161,8 +164,8 @@ class NodeRepairParallelEnv(ParallelEnv):
             infos[agent]["episode"] = episode
 
     def state(self) -> np.ndarray:
-        """Global state: every AUV's observation, concatenated."""
-        return self.core._observe()[0].reshape(-1)
+        """Global state: every AUV's latest observation, concatenated in agent order."""
+        return self._last_observations.reshape(-1).copy()
 
     def close(self) -> None:
         pass

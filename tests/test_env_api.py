@@ -79,3 +79,11 @@ def test_step_after_the_end_is_an_error():
     env.step({a: env.action_space(a).sample() for a in env.agents})
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
+
+
+def test_state_is_every_observation_concatenated():
+    env = parallel_env("turbulent", n_auvs=3)
+    observations, _ = env.reset(seed=2)
+    np.testing.assert_array_equal(env.state(), np.concatenate(list(observations.values())))
+    observations, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+    np.testing.assert_array_equal(env.state(), np.concatenate(list(observations.values())))
