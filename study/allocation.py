@@ -11,6 +11,7 @@ baselines add theirs with ``register_allocator``.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 
 import numpy as np
@@ -128,7 +129,15 @@ def register_allocator(name: str, allocator: Allocator) -> None:
     _ALLOCATORS[name] = allocator
 
 
+# Modules that register more allocators when imported (the optimisation baselines). The world
+# does not depend on them: they are looked up by name only when a scenario asks for one.
+PLUGIN_MODULES = ("solvers.assignment",)
+
+
 def get_allocator(name: str) -> Allocator:
+    if name not in _ALLOCATORS:
+        for module in PLUGIN_MODULES:
+            importlib.import_module(module)
     try:
         return _ALLOCATORS[name]
     except KeyError:

@@ -156,8 +156,10 @@ class ScenarioConfig(_Strict):
     height_m: float = Field(200.0, ge=10, le=1e5)
     dt_s: float = Field(1.0, gt=0, le=60)
     max_steps: int = Field(1000, ge=1, le=1_000_000)
-    allocator: Literal["greedy", "exact"] = Field(
-        "greedy", description="target allocation of Eqs. 12-13 (exact: scipy, per world)"
+    allocator: Literal["greedy", "exact", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp"] = Field(
+        "greedy",
+        description="target allocation of Eqs. 12-13: greedy (compiled, default), exact "
+        "(scipy), or the solvers package's ortools, cpsat, cvxpy-lp, cvxpy-milp",
     )
     nodes: NodeConfig = NodeConfig()
     auv: AUVConfig = AUVConfig()

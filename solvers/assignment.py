@@ -1,0 +1,309 @@
+"""Exact and heuristic solvers of the per-step assignment (Eqs. 12-13, profits from Eq. 2).
+
+Every method solves the same problem: given a profit matrix [N, M] (AUVs × damaged nodes) and a
+feasibility mask, choose pairs so that each row and each column is used at most once, making
+*as many pairs as possible* and, among those, maximising the summed profit (for a cost matrix,
+``maximize=False``). Methods:
+
+- ``scipy``: ``scipy.optimize.linear_sum_assignment`` (the reference);
+- ``ortools``: OR-Tools ``SimpleLinearSumAssignment`` on integer-scaled profits, padded to a
+  square matrix (on a rectangular one it reports INFEASIBLE, and reading its result then
+  crashes the process);
+- ``cpsat``: OR-Tools CP-SAT, which also takes side constraints: ``conflicts`` lists pairs of
+  columns that may not both be taken (e.g. nodes closer than the safety distance);
+- ``cvxpy-lp``: the LP relaxation in cvxpy, integral by total unimodularity of the bipartite
+  matching polytope, solved by HiGHS's simplex so that it returns a vertex;
+- ``cvxpy-milp``: the same model with boolean variables, HiGHS branch and bound;
+- ``greedy``: the world's greedy allocator.
+
+The cardinality-first objective is one weighted problem: every feasible pair's profit is shifted
+up by a constant K larger than any total a rearrangement can gain, so one more pair always wins.
+Bad input (non-finite profits, a shape mismatch) and empty problems return a status, never an
+exception from inside a solver. Each method also plugs into the environment as an allocator
+(``allocator = "ortools"`` etc. in a scenario).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from study.allocation import NO_TARGET, greedy_allocation, register_allocator
+
+Method = Literal["scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy"]
+METHODS: tuple[Method, ...] = ("scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy")
+EXACT_METHODS: tuple[Method, ...] = ("scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp")
+Status = Literal["optimal", "feasible", "infeasible", "time_limit", "invalid", "error"]
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """A solution: for each row its column (or -1), the summed profit, how it was found."""
+
+    status: Status
+    columns: np.ndarray  # [N] int, -1 = unassigned
+    value: float  # Σ profit over the chosen pairs (in the caller's sign)
+    method: str
+    seconds: float = 0.0
+    message: str = ""
+    pairs: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pairs", int((self.columns != NO_TARGET).sum()))
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("optimal", "feasible")
+
+
+class SolverProblem(ValueError):
+    """An instance file or matrix that cannot be solved as given; one line naming the problem."""
+
+
+# ------------------------------------------------------------------------------ the weights
+
+
+def _cardinality_weights(profit: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Shift feasible profits so that any assignment with more pairs has a larger total."""
+    n_pairs = min(profit.shape)
+    values = profit[feasible]
+    spread = float(values.max() - values.min()) if values.size else 0.0
+    shift = -float(values.min()) + spread * (n_pairs + 1) + 1.0 if values.size else 0.0
+    return np.where(feasible, profit + shift, 0.0)
+
+
+def _integer_weights(weights: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Integer weights for OR-Tools: exact when the inputs are integers, else scaled to 1e7."""
+    values = weights[feasible]
+    if values.size and np.all(values == np.round(values)) and values.max() < 2**40:
+        return np.round(weights).astype(np.int64)
+    top = float(values.max()) if values.size else 1.0
+    return np.round(weights * (1e7 / max(top, 1e-300))).astype(np.int64)
+
+
+# ------------------------------------------------------------------------------ methods
+
+
+def _scipy(weights: np.ndarray, feasible: np.ndarray, **_: object) -> tuple[Status, np.ndarray]:
+    rows, cols = linear_sum_assignment(weights, maximize=True)
+    columns = np.full(weights.shape[0], NO_TARGET, dtype=np.int64)
+    keep = feasible[rows, cols]
+    columns[rows[keep]] = cols[keep]
+    return "optimal", columns
+
+
+def _ortools(weights: np.ndarray, feasible: np.ndarray, **_: object) -> tuple[Status, np.ndarray]:
+    from ortools.graph.python import linear_sum_assignment as ort_lsa
+
+    n_rows, n_cols = weights.shape
+    integer = _integer_weights(weights, feasible)
+    # SimpleLinearSumAssignment needs a perfect matching on a square graph (on a rectangular
+    # one it reports INFEASIBLE). Padding sparsely keeps it fast: left = rows + one stand-in per
+    # column, right = columns + one "unassigned" slot per row. Row r may take a feasible column
+    # (cost −weight) or its own slot (0); column c's stand-in takes c (0) or any slot (0).
+    # Every real assignment extends to a perfect matching of the same cost, and back.
+    size = n_rows + n_cols
+    real_rows, real_cols = np.nonzero(feasible)
+    slot_of_row = n_cols + np.arange(n_rows)
+    stand_in = n_rows + np.arange(n_cols)
+    tails = [real_rows, np.arange(n_rows), stand_in, np.repeat(stand_in, n_rows)]
+    heads = [real_cols, slot_of_row, np.arange(n_cols), np.tile(slot_of_row, n_cols)]
+    costs = [-integer[real_rows, real_cols], np.zeros(n_rows, np.int64),
+             np.zeros(n_cols, np.int64), np.zeros(n_cols * n_rows, np.int64)]
+    solver = ort_lsa.SimpleLinearSumAssignment()
+    solver.add_arcs_with_cost(np.concatenate(tails), np.concatenate(heads), np.concatenate(costs))
+    status = solver.solve()
+    columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
+    if status != solver.OPTIMAL:  # never read right_mate after a failed solve: it crashes
+        return ("infeasible" if status == solver.INFEASIBLE else "error"), columns
+    assert solver.num_nodes() == size
+    for row in range(n_rows):
+        col = solver.right_mate(row)
+        if col < n_cols:
+            columns[row] = col
+    return "optimal", columns
+
+
+def _cpsat(
+    weights: np.ndarray,
+    feasible: np.ndarray,
+    conflicts: list[tuple[int, int]] | None = None,
+    time_limit_s: float | None = None,
+    **_: object,
+) -> tuple[Status, np.ndarray]:
+    from ortools.sat.python import cp_model
+
+    n_rows, n_cols = weights.shape
+    integer = _integer_weights(weights, feasible)
+    model = cp_model.CpModel()
+    pairs = {(r, c): model.new_bool_var(f"x{r}_{c}") for r, c in zip(*np.nonzero(feasible))}
+    for r in range(n_rows):
+        model.add_at_most_one(v for (row, _), v in pairs.items() if row == r)
+    by_col: dict[int, list] = {}
+    for (_, c), v in pairs.items():
+        by_col.setdefault(int(c), []).append(v)
+    for variables in by_col.values():
+        model.add_at_most_one(variables)
+    for a, b in conflicts or ():
+        model.add(sum(by_col.get(a, [])) + sum(by_col.get(b, [])) <= 1)
+    model.maximize(sum(int(integer[r, c]) * v for (r, c), v in pairs.items()))
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1  # deterministic
+    if time_limit_s is not None:
+        solver.parameters.max_time_in_seconds = float(time_limit_s)
+    result = solver.solve(model)
+    columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
+    if result not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        status: Status = "infeasible" if result == cp_model.INFEASIBLE else "time_limit"
+        return status, columns
+    for (r, c), v in pairs.items():
+        if solver.boolean_value(v):
+            columns[r] = c
+    return ("optimal" if result == cp_model.OPTIMAL else "feasible"), columns
+
+
+def _cvxpy(
+    weights: np.ndarray, feasible: np.ndarray, integral: bool,
+    time_limit_s: float | None = None, **_: object,
+) -> tuple[Status, np.ndarray]:
+    import cvxpy as cp
+
+    n_rows, n_cols = weights.shape
+    x = cp.Variable((n_rows, n_cols), boolean=integral, nonneg=not integral)
+    constraints = [
+        cp.sum(x, axis=1) <= 1,
+        cp.sum(x, axis=0) <= 1,
+        x <= feasible.astype(float),
+    ]
+    problem = cp.Problem(cp.Maximize(cp.sum(cp.multiply(weights, x))), constraints)
+    # HiGHS solves the LP by simplex (plus crossover if it used interior point), so it returns a
+    # vertex of the polytope, which total unimodularity makes integral; checked below.
+    options: dict[str, object] = {"verbose": False, "output_flag": False}
+    if time_limit_s is not None:
+        options["time_limit"] = float(time_limit_s)
+    try:
+        problem.solve(solver=cp.HIGHS, **options)
+    except cp.error.SolverError as err:
+        raise RuntimeError(str(err)) from None
+    columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or x.value is None:
+        return ("infeasible" if problem.status == cp.INFEASIBLE else "error"), columns
+    values = np.asarray(x.value)
+    if not np.allclose(values, np.round(values), atol=1e-6):
+        return "error", columns  # a fractional LP solution would break the TU argument
+    for r, c in zip(*np.nonzero(np.round(values) > 0.5), strict=True):
+        columns[r] = c
+    return "optimal", columns
+
+
+def _greedy(weights: np.ndarray, feasible: np.ndarray, **_: object) -> tuple[Status, np.ndarray]:
+    return "feasible", greedy_allocation(weights[None], feasible[None])[0]
+
+
+_SOLVERS = {
+    "scipy": _scipy,
+    "ortools": _ortools,
+    "cpsat": _cpsat,
+    "cvxpy-lp": lambda w, f, **kw: _cvxpy(w, f, integral=False, **kw),
+    "cvxpy-milp": lambda w, f, **kw: _cvxpy(w, f, integral=True, **kw),
+    "greedy": _greedy,
+}
+
+
+def solve_assignment(
+    profit: np.ndarray,
+    feasible: np.ndarray | None = None,
+    method: Method = "scipy",
+    *,
+    maximize: bool = True,
+    conflicts: list[tuple[int, int]] | None = None,
+    time_limit_s: float | None = None,
+) -> Assignment:
+    """Solve one assignment problem; see the module docstring for the objective."""
+    start = time.perf_counter()
+    profit = np.asarray(profit, dtype=np.float64)
+
+    def result(status: Status, columns: np.ndarray, message: str = "") -> Assignment:
+        chosen = columns != NO_TARGET
+        value = float(profit[np.flatnonzero(chosen), columns[chosen]].sum()) if chosen.any() else 0.0
+        return Assignment(status, columns, value, method, time.perf_counter() - start, message)
+
+    if method not in _SOLVERS:
+        return Assignment("invalid", np.zeros(0, dtype=np.int64), 0.0, method,
+                          message=f"unknown method '{method}' (known: {', '.join(METHODS)})")
+    if profit.ndim != 2:
+        return Assignment("invalid", np.zeros(0, dtype=np.int64), 0.0, method,
+                          message=f"profit must be a 2-D matrix, got shape {profit.shape}")
+    n_rows = profit.shape[0]
+    feasible = np.ones(profit.shape, dtype=bool) if feasible is None else np.asarray(feasible, bool)
+    if feasible.shape != profit.shape:
+        return result("invalid", np.full(n_rows, NO_TARGET),
+                      f"feasible mask shape {feasible.shape} != profit shape {profit.shape}")
+    if not np.all(np.isfinite(profit[feasible])):
+        return result("invalid", np.full(n_rows, NO_TARGET), "profits must be finite")
+    if not feasible.any():  # nothing to assign (e.g. no damaged node): trivially optimal
+        return result("optimal", np.full(n_rows, NO_TARGET, dtype=np.int64))
+    signed = profit if maximize else -profit
+    weights = _cardinality_weights(signed, feasible)
+    try:
+        status, columns = _SOLVERS[method](
+            weights, feasible, conflicts=conflicts, time_limit_s=time_limit_s
+        )
+    except Exception as err:  # a solver failing on valid input is reported, not raised
+        return result("error", np.full(n_rows, NO_TARGET, dtype=np.int64), f"{method}: {err}")
+    return result(status, columns)
+
+
+# ------------------------------------------------------------------------------ files
+
+
+def read_orlib_assignment(path: str | Path) -> np.ndarray:
+    """An OR-Library assignment instance: n, then the n×n costs row by row (rows may wrap)."""
+    path = Path(path)
+    try:
+        tokens = path.read_text(encoding="utf-8").split()
+    except FileNotFoundError:
+        raise SolverProblem(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise SolverProblem(f"{path}: cannot read: {err}") from None
+    if not tokens:
+        raise SolverProblem(f"{path}: empty file (expected n followed by n*n costs)")
+    try:
+        numbers = [int(t) for t in tokens]
+    except ValueError:
+        bad = next(t for t in tokens if not t.lstrip("-").isdigit())
+        raise SolverProblem(f"{path}: '{bad}' is not an integer") from None
+    n = numbers[0]
+    if n < 1:
+        raise SolverProblem(f"{path}: n must be >= 1, got {n}")
+    if len(numbers) - 1 != n * n:
+        raise SolverProblem(f"{path}: expected {n * n} costs for n = {n}, found {len(numbers) - 1}")
+    return np.array(numbers[1:], dtype=np.float64).reshape(n, n)
+
+
+# ------------------------------------------------------------------------------ allocators
+
+
+def _as_allocator(method: Method):
+    """Wrap a method as an allocator of the world: priorities [B, N, M] → targets [B, N]."""
+
+    def allocate(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+        targets = np.full(priority.shape[:2], NO_TARGET, dtype=np.int64)
+        for w in range(priority.shape[0]):
+            solution = solve_assignment(priority[w], feasible[w], method)
+            if not solution.ok:
+                raise RuntimeError(f"allocator {method}: {solution.status} {solution.message}")
+            targets[w] = solution.columns
+        return targets
+
+    allocate.__name__ = f"{method.replace('-', '_')}_allocation"
+    return allocate
+
+
+for _method in ("ortools", "cpsat", "cvxpy-lp", "cvxpy-milp"):
+    register_allocator(_method, _as_allocator(_method))
