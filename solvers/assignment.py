@@ -138,10 +138,11 @@ def _cpsat(
 ) -> tuple[Status, np.ndarray]:
     from ortools.sat.python import cp_model
 
-    n_rows, n_cols = weights.shape
+    n_rows = weights.shape[0]
     integer = _integer_weights(weights, feasible)
     model = cp_model.CpModel()
-    pairs = {(r, c): model.new_bool_var(f"x{r}_{c}") for r, c in zip(*np.nonzero(feasible))}
+    rows, cols = np.nonzero(feasible)
+    pairs = {(r, c): model.new_bool_var(f"x{r}_{c}") for r, c in zip(rows, cols, strict=True)}
     for r in range(n_rows):
         model.add_at_most_one(v for (row, _), v in pairs.items() if row == r)
     by_col: dict[int, list] = {}
@@ -230,7 +231,7 @@ def solve_assignment(
 
     def result(status: Status, columns: np.ndarray, message: str = "") -> Assignment:
         chosen = columns != NO_TARGET
-        value = float(profit[np.flatnonzero(chosen), columns[chosen]].sum()) if chosen.any() else 0.0
+        value = float(profit[np.flatnonzero(chosen), columns[chosen]].sum()) if chosen.any() else 0
         return Assignment(status, columns, value, method, time.perf_counter() - start, message)
 
     if method not in _SOLVERS:
