@@ -28,6 +28,10 @@ def evaluate(
     """
     core = NodeRepairCore(config, batch_size=len(seeds))
     observations = core.reset(list(seeds))
+    on_reset = getattr(policy, "on_reset", None)
+    if on_reset is not None:
+        replaced = on_reset(core)
+        observations = observations if replaced is None else replaced
     results: list[dict[str, float] | None] = [None] * len(seeds)
     while any(r is None for r in results):
         out = core.step(policy.act(observations))

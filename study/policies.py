@@ -15,6 +15,13 @@ from study.core import ObservationLayout
 
 
 class Policy(Protocol):
+    """Maps observations [B, N, D] to actions [B, N, 2].
+
+    A policy may also define ``on_reset(core) -> observations | None``, called by the evaluator
+    right after the worlds are reset: the clairvoyant planner reads the worlds there and installs
+    its own target allocator.
+    """
+
     def act(self, observations: np.ndarray) -> np.ndarray: ...
 
 
@@ -36,9 +43,11 @@ class GreedyController:
     that it does not overshoot in the last step. With no target it stops.
     """
 
-    def __init__(self, config: ScenarioConfig) -> None:
+    def __init__(self, config: ScenarioConfig, cruise_speed: float | np.ndarray | None = None):
+        """``cruise_speed``: m/s, a number or one per world shaped [B, 1]; default v_max."""
         self.config = config
         self.layout = ObservationLayout(config.n_auvs)
+        self.cruise_speed = config.auv.speed_max_mps if cruise_speed is None else cruise_speed
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         cfg = self.config
@@ -48,7 +57,8 @@ class GreedyController:
         has_target = observations[..., lay.has_target] > 0.5
         v_min, v_max = cfg.auv.speed_min_mps, cfg.auv.speed_max_mps
         # Aim to end the step a little inside the repair radius, not beyond the node.
-        wanted = np.clip((distance - 0.5 * cfg.nodes.repair_radius_m) / cfg.dt_s, 0.0, v_max)
+        wanted = np.clip((distance - 0.5 * cfg.nodes.repair_radius_m) / cfg.dt_s, 0.0,
+                         np.minimum(self.cruise_speed, v_max))
         speed = np.where(has_target, wanted, v_min)
         span = max(v_max - v_min, 1e-12)
         actions = np.empty((*observations.shape[:-1], 2))

@@ -61,3 +61,19 @@ register_method(
         "go to the allocated target (Eqs. 12-13), hover, repair",
     )
 )
+
+
+def _plan_follower(config: ScenarioConfig, seed: int) -> Policy:
+    from solvers.policy import PlanFollower  # the contestants are imported only when used
+
+    return PlanFollower(config, seed)
+
+
+register_method(
+    MethodSpec(
+        "OR-Tools plan",
+        "solver",
+        _plan_follower,
+        "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
+    )
+)

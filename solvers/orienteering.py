@@ -1,0 +1,669 @@
+"""Team orienteering: m routes, each within a budget, collecting as much score as possible.
+
+One solver serves the plain Team Orienteering Problem (Chao, Golden & Wasil 1996: Euclidean
+lengths, one budget tmax per route, both depots fixed) and the node-repair planner of
+``solvers.planner`` (travel time with service time as the budget, energy as a cost). It works on
+a ``RoutingProblem``:
+
+    maximise  Σ_{visited customers} score_i  −  Σ_{arcs used} cost_ij
+    s.t.      each route k runs start_k → customers → end_k with Σ travel_ij ≤ budget_k,
+              each customer visited at most once.
+
+For the TOP, travel = Euclidean length and cost = 10⁻⁶ × length (a tie-break that prefers the
+shorter of two solutions with the same score, which frees budget for later insertions).
+
+The search is a large-neighbourhood search with simulated-annealing acceptance, compiled with
+numba. Each iteration removes a few customers (at random, a run of one route, or the customers
+around a random one), re-inserts unvisited customers greedily by (score − added cost) / added
+travel with random noise, shortens every route by 2-opt and relocation (exact deltas for
+asymmetric matrices via prefix sums), and accepts the result by the annealing rule. Several
+independent searches run on threads (one per core) and the best is kept. With a fixed
+``iterations`` the result is a function of the seed; with a time limit it also depends on the
+machine's speed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from solvers.assignment import SolverProblem
+
+EPS = 1e-9  # budget tolerance inside the search (the TOP check uses 1e-6, as its README says)
+TIE_BREAK = 1e-6  # cost per unit length in the TOP: far below one unit of score
+EXPONENTS = np.array([0.5, 1.0, 1.0, 1.5, 2.0])  # repair rules tried, at random
+RESTART_AFTER = 2000  # iterations without a new best before going back to the best
+TEMPERATURE_START, TEMPERATURE_END = 4.0, 0.05  # × the mean customer score
+
+
+@dataclass(frozen=True)
+class RoutingProblem:
+    """A prize-collecting multi-route problem (see the module docstring)."""
+
+    score: np.ndarray  # [n] (0 for depots)
+    travel: np.ndarray  # [n, n] counts against the budget
+    cost: np.ndarray  # [n, n] subtracted from the objective
+    customers: np.ndarray  # [c] indices of the points that may be visited
+    start: np.ndarray  # [m] start point of each route
+    end: np.ndarray  # [m] end point of each route
+    budget: np.ndarray  # [m]
+
+    @property
+    def n_routes(self) -> int:
+        return int(self.start.shape[0])
+
+
+@dataclass(frozen=True)
+class RoutingSolution:
+    routes: list[list[int]]  # customers of each route, in order (no depots)
+    objective: float  # Σ score − Σ cost
+    score: float  # Σ score
+    travel: list[float]  # per route
+    iterations: int
+    seconds: float
+
+
+# ------------------------------------------------------------------------------ compiled search
+
+
+@njit(cache=True)
+def _route_sums(seq, count, k, start, end, matrix):
+    """Σ matrix along route k: start → seq[k, :count[k]] → end."""
+    total = 0.0
+    prev = start[k]
+    for t in range(count[k]):
+        total += matrix[prev, seq[k, t]]
+        prev = seq[k, t]
+    return total + matrix[prev, end[k]]
+
+
+@njit(cache=True)
+def _objective(seq, count, start, end, score, cost):
+    total = 0.0
+    for k in range(seq.shape[0]):
+        for t in range(count[k]):
+            total += score[seq[k, t]]
+        total -= _route_sums(seq, count, k, start, end, cost)
+    return total
+
+
+@njit(cache=True)
+def _insert_at(seq, count, k, pos, u, where):
+    for t in range(count[k], pos, -1):
+        seq[k, t] = seq[k, t - 1]
+    seq[k, pos] = u
+    count[k] += 1
+    where[u] = k
+
+
+@njit(cache=True)
+def _remove_at(seq, count, k, pos, where):
+    u = seq[k, pos]
+    for t in range(pos, count[k] - 1):
+        seq[k, t] = seq[k, t + 1]
+    count[k] -= 1
+    where[u] = -1
+    return u
+
+
+@njit(cache=True)
+def _node_at(seq, count, start, end, k, t):
+    """Point at path position t of route k (0 = start, count+1 = end)."""
+    if t == 0:
+        return start[k]
+    if t == count[k] + 1:
+        return end[k]
+    return seq[k, t - 1]
+
+
+@njit(cache=True)
+def _cheapest_insertion(seq, count, used, start, end, budget, travel, cost, u):
+    """Best feasible (route, position) for u: least added cost, then least added travel."""
+    best_k, best_pos = -1, -1
+    best_dc, best_dt = np.inf, np.inf
+    for k in range(seq.shape[0]):
+        slack = budget[k] - used[k] + EPS
+        prev = start[k]
+        for pos in range(count[k] + 1):
+            nxt = seq[k, pos] if pos < count[k] else end[k]
+            dt = travel[prev, u] + travel[u, nxt] - travel[prev, nxt]
+            if dt <= slack:
+                dc = cost[prev, u] + cost[u, nxt] - cost[prev, nxt]
+                if dc < best_dc - 1e-12 or (abs(dc - best_dc) <= 1e-12 and dt < best_dt):
+                    best_k, best_pos, best_dc, best_dt = k, pos, dc, dt
+            prev = nxt
+    return best_k, best_pos, best_dc, best_dt
+
+
+@njit(cache=True)
+def _greedy_fill(seq, count, used, where, customers, start, end, budget, score, travel, cost,
+                 noise, exponent):
+    """Insert unvisited customers by (score − Δcost)/Δtravel^exponent, with noise, while any
+    fits (exponent 0: by gain alone; larger: cheap detours first)."""
+    inserted = 0
+    while True:
+        best_u, best_k, best_pos = -1, -1, -1
+        best_ratio, best_dt = -np.inf, 0.0
+        for i in range(customers.shape[0]):
+            u = customers[i]
+            if where[u] >= 0:
+                continue
+            k, pos, dc, dt = _cheapest_insertion(seq, count, used, start, end, budget, travel,
+                                                 cost, u)
+            if k < 0:
+                continue
+            gain = score[u] - dc
+            if gain <= 0.0:
+                continue
+            ratio = gain / (max(dt, 0.0) + 1e-6) ** exponent
+            if noise > 0.0:
+                ratio *= 1.0 + noise * (2.0 * np.random.random() - 1.0)
+            if ratio > best_ratio:
+                best_u, best_k, best_pos, best_ratio, best_dt = u, k, pos, ratio, dt
+        if best_u < 0:
+            return inserted
+        _insert_at(seq, count, best_k, best_pos, best_u, where)
+        used[best_k] += best_dt
+        inserted += 1
+
+
+@njit(cache=True)
+def _two_opt(seq, count, used, start, end, travel, cost, k, prefix):
+    """2-opt on route k until no reversal lowers its cost (travel as the tie-break)."""
+    improved_any = False
+    n_path = count[k] + 2
+    while True:
+        # prefix[0..3, t]: forward travel, backward travel, forward cost, backward cost
+        prefix[:, 0] = 0.0
+        for t in range(n_path - 1):
+            a = _node_at(seq, count, start, end, k, t)
+            b = _node_at(seq, count, start, end, k, t + 1)
+            prefix[0, t + 1] = prefix[0, t] + travel[a, b]
+            prefix[1, t + 1] = prefix[1, t] + travel[b, a]
+            prefix[2, t + 1] = prefix[2, t] + cost[a, b]
+            prefix[3, t + 1] = prefix[3, t] + cost[b, a]
+        best_gain_c, best_gain_t, best_i, best_j = 0.0, 0.0, -1, -1
+        for i in range(1, n_path - 2):
+            before = _node_at(seq, count, start, end, k, i - 1)
+            first = _node_at(seq, count, start, end, k, i)
+            for j in range(i + 1, n_path - 1):
+                last = _node_at(seq, count, start, end, k, j)
+                after = _node_at(seq, count, start, end, k, j + 1)
+                dt = (travel[before, last] + (prefix[1, j] - prefix[1, i]) + travel[first, after]
+                      - travel[before, first] - (prefix[0, j] - prefix[0, i])
+                      - travel[last, after])
+                dc = (cost[before, last] + (prefix[3, j] - prefix[3, i]) + cost[first, after]
+                      - cost[before, first] - (prefix[2, j] - prefix[2, i]) - cost[last, after])
+                if dt > EPS:
+                    continue  # never lengthen the route: it must stay within its budget
+                if -dc > best_gain_c + 1e-12 or (abs(dc + best_gain_c) <= 1e-12
+                                                  and -dt > best_gain_t + 1e-12):
+                    best_gain_c, best_gain_t, best_i, best_j = -dc, -dt, i, j
+        if best_i < 0:
+            return improved_any
+        lo, hi = best_i - 1, best_j - 1  # path positions → seq positions
+        while lo < hi:
+            tmp = seq[k, lo]
+            seq[k, lo] = seq[k, hi]
+            seq[k, hi] = tmp
+            lo += 1
+            hi -= 1
+        used[k] -= best_gain_t
+        improved_any = True
+
+
+@njit(cache=True)
+def _relocate(seq, count, used, where, start, end, budget, travel, cost):
+    """Move single customers to their best place in any route while that lowers the cost."""
+    improved_any = False
+    for k in range(seq.shape[0]):
+        pos = 0
+        while pos < count[k]:
+            u = seq[k, pos]
+            prev = seq[k, pos - 1] if pos > 0 else start[k]
+            nxt = seq[k, pos + 1] if pos + 1 < count[k] else end[k]
+            saved_t = travel[prev, u] + travel[u, nxt] - travel[prev, nxt]
+            saved_c = cost[prev, u] + cost[u, nxt] - cost[prev, nxt]
+            _remove_at(seq, count, k, pos, where)
+            used[k] -= saved_t
+            k2, pos2, dc, dt = _cheapest_insertion(seq, count, used, start, end, budget, travel,
+                                                   cost, u)
+            better = dc < saved_c - 1e-12 or (abs(dc - saved_c) <= 1e-12 and dt < saved_t - 1e-9)
+            if k2 >= 0 and better:
+                _insert_at(seq, count, k2, pos2, u, where)
+                used[k2] += dt
+                improved_any = True
+                if k2 != k or pos2 <= pos:
+                    continue  # the next customer of route k now sits at pos
+                pos += 1
+            else:
+                _insert_at(seq, count, k, pos, u, where)
+                used[k] += saved_t
+                pos += 1
+    return improved_any
+
+
+@njit(cache=True)
+def _improve(seq, count, used, where, customers, start, end, budget, score, travel, cost, noise,
+             exponent, prefix):
+    """Fill, then shorten and refill until neither changes anything."""
+    for _ in range(20):
+        changed = _greedy_fill(seq, count, used, where, customers, start, end, budget, score,
+                               travel, cost, noise, exponent) > 0
+        for k in range(seq.shape[0]):
+            changed |= _two_opt(seq, count, used, start, end, travel, cost, k, prefix)
+        changed |= _relocate(seq, count, used, where, start, end, budget, travel, cost)
+        if _greedy_fill(seq, count, used, where, customers, start, end, budget, score, travel,
+                        cost, noise, exponent) > 0:
+            changed = True
+        if not changed:
+            break
+
+
+@njit(cache=True)
+def _destroy(seq, count, used, where, start, end, travel, positions, q):
+    """Remove about q customers: at random, a run of one route, or around a random one."""
+    n_routes = seq.shape[0]
+    total = 0
+    for k in range(n_routes):
+        total += count[k]
+    if total == 0:
+        return
+    mode = np.random.randint(3)
+    if mode == 1:  # a run of consecutive customers of one route
+        k = np.random.randint(n_routes)
+        if count[k] > 0:
+            length = min(q, count[k])
+            first = np.random.randint(count[k] - length + 1)
+            for _ in range(length):
+                _remove_at(seq, count, k, first, where)
+            used[k] = _route_sums(seq, count, k, start, end, travel)
+            return
+    # Customers in random order (mode 0) or by distance to a random visited one (mode 2).
+    n = 0
+    for k in range(n_routes):
+        for t in range(count[k]):
+            positions[n] = seq[k, t]
+            n += 1
+    keys = np.empty(n)
+    if mode == 2:
+        centre = positions[np.random.randint(n)]
+        for i in range(n):
+            keys[i] = travel[centre, positions[i]] + travel[positions[i], centre]
+    else:
+        for i in range(n):
+            keys[i] = np.random.random()
+    order = np.argsort(keys)
+    for i in range(min(q, n)):
+        u = positions[order[i]]
+        k = where[u]
+        for t in range(count[k]):
+            if seq[k, t] == u:
+                _remove_at(seq, count, k, t, where)
+                break
+    for k in range(n_routes):
+        used[k] = _route_sums(seq, count, k, start, end, travel)
+
+
+@njit(cache=True, nogil=True)
+def _search(seq, count, used, where, customers, start, end, budget, score, travel, cost,
+            iterations, temperature_start, temperature_end, seed, best_seq, best_count,
+            best_value, restart_after):
+    """``iterations`` rounds of destroy → repair → accept; the best solution is kept."""
+    np.random.seed(seed)
+    n_points = travel.shape[0]
+    prefix = np.zeros((4, seq.shape[1] + 2))
+    positions = np.empty(n_points, dtype=np.int64)
+    cand_seq = seq.copy()
+    cand_count = count.copy()
+    cand_used = used.copy()
+    cand_where = where.copy()
+    current = _objective(seq, count, start, end, score, cost)
+    best = best_value[0]
+    since_best = 0
+    for it in range(iterations):
+        frac = it / max(iterations - 1, 1)
+        temperature = temperature_start * (temperature_end / temperature_start) ** frac
+        cand_seq[:] = seq
+        cand_count[:] = count
+        cand_used[:] = used
+        cand_where[:] = where
+        visited = 0
+        for k in range(seq.shape[0]):
+            visited += count[k]
+        q = 1 + np.random.randint(max(2, min(30, visited // 4 + 2)))
+        _destroy(cand_seq, cand_count, cand_used, cand_where, start, end, travel, positions, q)
+        # Vary the repair rule between iterations: how greedy, and how much detours count.
+        exponent = EXPONENTS[np.random.randint(len(EXPONENTS))]
+        noise = 0.5 * np.random.random()
+        _improve(cand_seq, cand_count, cand_used, cand_where, customers, start, end, budget,
+                 score, travel, cost, noise, exponent, prefix)
+        value = _objective(cand_seq, cand_count, start, end, score, cost)
+        delta = value - current
+        if delta >= -1e-12 or np.random.random() < math.exp(delta / temperature):
+            seq[:] = cand_seq
+            count[:] = cand_count
+            used[:] = cand_used
+            where[:] = cand_where
+            current = value
+            if value > best + 1e-12:
+                best = value
+                best_seq[:] = seq
+                best_count[:] = count
+                since_best = 0
+        since_best += 1
+        if since_best > restart_after:  # intensify: go back to the best solution found
+            seq[:] = best_seq
+            count[:] = best_count
+            where[:] = -1
+            for k in range(seq.shape[0]):
+                for t in range(count[k]):
+                    where[seq[k, t]] = k
+                used[k] = _route_sums(seq, count, k, start, end, travel)
+            current = best
+            since_best = 0
+    best_value[0] = best
+
+
+# ------------------------------------------------------------------------------ driver
+
+
+class _Search:
+    """One independent search: its own arrays and random stream."""
+
+    def __init__(self, problem: RoutingProblem, initial: list[list[int]] | None) -> None:
+        n = problem.travel.shape[0]
+        m = problem.n_routes
+        self.problem = problem
+        self.seq = np.zeros((m, max(len(problem.customers), 1) + 1), dtype=np.int64)
+        self.count = np.zeros(m, dtype=np.int64)
+        self.where = np.full(n, -1, dtype=np.int64)
+        for k, route in enumerate(initial or []):
+            for t, u in enumerate(route):
+                self.seq[k, t] = u
+                self.where[u] = k
+            self.count[k] = len(route)
+        self.used = np.array([_route_sums(self.seq, self.count, k, problem.start, problem.end,
+                                          problem.travel) for k in range(m)])
+        prefix = np.zeros((4, self.seq.shape[1] + 2))
+        _improve(self.seq, self.count, self.used, self.where, problem.customers, problem.start,
+                 problem.end, problem.budget, problem.score, problem.travel, problem.cost, 0.0,
+                 1.0, prefix)
+        self.best_seq = self.seq.copy()
+        self.best_count = self.count.copy()
+        self.best_value = np.array([self.objective()])
+        self.iterations = 0
+
+    def objective(self) -> float:
+        p = self.problem
+        return float(_objective(self.seq, self.count, p.start, p.end, p.score, p.cost))
+
+    def run(self, iterations: int, t_start: float, t_end: float, seed: int) -> None:
+        p = self.problem
+        _search(self.seq, self.count, self.used, self.where, p.customers, p.start, p.end,
+                p.budget, p.score, p.travel, p.cost, iterations, t_start, t_end, seed,
+                self.best_seq, self.best_count, self.best_value, RESTART_AFTER)
+        self.iterations += iterations
+
+    def best_routes(self) -> list[list[int]]:
+        return [self.best_seq[k, : self.best_count[k]].tolist() for k in range(len(self.count))]
+
+
+def solve_routing(
+    problem: RoutingProblem,
+    *,
+    time_limit_s: float | None = 10.0,
+    iterations: int | None = None,
+    seed: int = 0,
+    workers: int | None = None,
+    initial: list[list[int]] | None = None,
+    ortools_seconds: float = 0.0,
+) -> RoutingSolution:
+    """Run the search for ``time_limit_s`` seconds in all (or exactly ``iterations`` per
+    worker), starting from ``initial`` routes, or from OR-Tools routing given
+    ``ortools_seconds`` of the budget, or from a greedy construction. The search's compiled
+    code is loaded (or, the first time on a machine, compiled) before the clock starts."""
+    _ensure_compiled()
+    started = time.perf_counter()
+    problem = _reachable_only(problem)
+    if initial is None and ortools_seconds > 0 and len(problem.customers):
+        initial = ortools_routes(problem, ortools_seconds)
+    n_workers = workers or max(1, min(os.cpu_count() or 1, 4))
+    searches = [_Search(problem, initial) for _ in range(n_workers)]
+    scale = max(float(np.mean(problem.score[problem.customers])) if len(problem.customers) else 1,
+                1e-9)
+    # Annealing temperatures in units of the mean customer score (tuned on the TOP set).
+    t_start, t_end = TEMPERATURE_START * scale, TEMPERATURE_END * scale
+    if iterations is not None:
+        chunks = [(iterations, t_start, t_end)]
+    else:
+        chunks = None
+
+    def work(index: int) -> None:
+        search = searches[index]
+        worker_seed = seed * 1000 + index
+        if chunks is not None:
+            for round_index, (its, a, b) in enumerate(chunks):
+                search.run(its, a, b, worker_seed + round_index)
+            return
+        deadline = started + float(time_limit_s or 0.0)
+        round_index = 0
+        chunk = 50
+        while True:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                break
+            # The temperature follows the share of the time budget already used.
+            frac = 1.0 - remaining / max(float(time_limit_s or 1.0), 1e-9)
+            a = t_start * (t_end / t_start) ** frac
+            tick = time.perf_counter()
+            search.run(chunk, a, max(a * 0.97, t_end), worker_seed + round_index)
+            spent = time.perf_counter() - tick
+            round_index += 1
+            # Aim for about 0.2 s per chunk so the deadline is kept.
+            chunk = int(max(10, min(5000, chunk * 0.2 / max(spent, 1e-4))))
+
+    if n_workers == 1:
+        work(0)
+    else:
+        with ThreadPoolExecutor(n_workers) as pool:
+            list(pool.map(work, range(n_workers)))
+    best = max(searches, key=lambda s: s.best_value[0])
+    routes = best.best_routes()
+    score = float(sum(problem.score[u] for route in routes for u in route))
+    travel = [_path_sum(problem.travel, problem.start[k], route, problem.end[k])
+              for k, route in enumerate(routes)]
+    return RoutingSolution(routes, float(best.best_value[0]), score, travel,
+                           sum(s.iterations for s in searches), time.perf_counter() - started)
+
+
+_COMPILED = False
+
+
+def _ensure_compiled() -> None:
+    """Compile (or load from numba's cache) the search on a two-customer problem, once per
+    process, so that compilation never eats into a time limit."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    _COMPILED = True
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    travel = np.sqrt(((points[:, None] - points[None]) ** 2).sum(axis=-1))
+    tiny = RoutingProblem(np.array([0.0, 1.0, 1.0, 0.0]), travel, TIE_BREAK * travel,
+                          np.array([1, 2]), np.array([0]), np.array([3]), np.array([3.0]))
+    _Search(tiny, None).run(2, 1.0, 0.1, 0)
+
+
+def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[list[int]]:
+    """A first solution from plain OR-Tools routing: optional customers as disjunctions
+    penalised by their score, a travel dimension capped at each route's budget, guided local
+    search. Travel is scaled up and rounded *up* to integers, so its routes are feasible."""
+    from ortools.constraint_solver import pywrapcp, routing_enums_pb2
+
+    n = problem.travel.shape[0]
+    m = problem.n_routes
+    manager = pywrapcp.RoutingIndexManager(n, m, [int(v) for v in problem.start],
+                                           [int(v) for v in problem.end])
+    routing = pywrapcp.RoutingModel(manager)
+    scale = 1000.0 / max(float(np.max(problem.budget)), 1e-9) * 1000.0
+    travel = np.ceil(np.minimum(problem.travel, 1e12) * scale).astype(np.int64)
+    value_scale = 1e6 / max(float(np.max(problem.score)), 1e-9)
+    cost = np.round(problem.cost * value_scale).astype(np.int64)
+
+    def travel_cb(i: int, j: int) -> int:
+        return int(travel[manager.IndexToNode(i), manager.IndexToNode(j)])
+
+    def cost_cb(i: int, j: int) -> int:
+        return int(cost[manager.IndexToNode(i), manager.IndexToNode(j)])
+
+    travel_index = routing.RegisterTransitCallback(travel_cb)
+    routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(cost_cb))
+    capacities = [int(math.floor(b * scale)) for b in problem.budget]
+    routing.AddDimensionWithVehicleCapacity(travel_index, 0, capacities, True, "travel")
+    for u in problem.customers:
+        routing.AddDisjunction([manager.NodeToIndex(int(u))],
+                               int(round(problem.score[u] * value_scale)))
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = (
+        routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
+    params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        return [[] for _ in range(m)]
+    routes = []
+    for k in range(m):
+        index = routing.Start(k)
+        route = []
+        index = solution.Value(routing.NextVar(index))
+        while not routing.IsEnd(index):
+            route.append(manager.IndexToNode(index))
+            index = solution.Value(routing.NextVar(index))
+        routes.append(route)
+    return routes
+
+
+def _path_sum(matrix: np.ndarray, start: int, route: list[int], end: int) -> float:
+    path = [start, *route, end]
+    return float(sum(matrix[a, b] for a, b in zip(path[:-1], path[1:], strict=True)))
+
+
+def _reachable_only(problem: RoutingProblem) -> RoutingProblem:
+    """Drop customers that no route could reach and come back from within its budget."""
+    keep = []
+    for u in problem.customers:
+        detour = problem.travel[problem.start, u] + problem.travel[u, problem.end]
+        if np.any(detour <= problem.budget + EPS) and problem.score[u] > 0:
+            keep.append(u)
+    return RoutingProblem(problem.score, problem.travel, problem.cost,
+                          np.asarray(keep, dtype=np.int64), problem.start, problem.end,
+                          problem.budget)
+
+
+# ------------------------------------------------------------------------------ the TOP
+
+
+@dataclass(frozen=True)
+class TOPInstance:
+    name: str
+    coords: np.ndarray  # [n, 2]; row 0 is the start depot, row n-1 the end depot
+    scores: np.ndarray  # [n]
+    n_vehicles: int
+    tmax: float
+
+    @property
+    def distances(self) -> np.ndarray:
+        diff = self.coords[:, None, :] - self.coords[None, :, :]
+        return np.sqrt((diff**2).sum(axis=-1))
+
+
+@dataclass(frozen=True)
+class TOPResult:
+    score: float
+    routes: list[list[int]]  # 0-based indices in file order, both depots included
+    lengths: list[float]  # real Euclidean lengths
+    feasible: bool
+    seconds: float
+    iterations: int
+
+    def as_dict(self) -> dict:
+        return {"score": self.score, "routes": self.routes, "lengths": self.lengths,
+                "feasible": self.feasible, "seconds": round(self.seconds, 3),
+                "iterations": self.iterations}
+
+
+def read_top(path: str | Path) -> TOPInstance:
+    """Read a Chao et al. TOP instance (``n N``, ``m M``, ``tmax T``, then N lines x y score)."""
+    path = Path(path)
+    try:
+        lines = [line.split() for line in path.read_text(encoding="utf-8").splitlines()]
+    except FileNotFoundError:
+        raise SolverProblem(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise SolverProblem(f"{path}: cannot read: {err}") from None
+    lines = [line for line in lines if line]
+    header = {}
+    for expected, line in zip(("n", "m", "tmax"), lines[:3], strict=False):
+        if len(line) != 2 or line[0] != expected:
+            raise SolverProblem(f"{path}: expected a line '{expected} VALUE', got {' '.join(line)!r}")
+        header[expected] = line[1]
+    if len(header) < 3:
+        raise SolverProblem(f"{path}: missing header lines (need n, m and tmax)")
+    try:
+        n, m, tmax = int(header["n"]), int(header["m"]), float(header["tmax"])
+    except ValueError:
+        raise SolverProblem(f"{path}: n and m must be integers and tmax a number") from None
+    if n < 2 or m < 1 or not math.isfinite(tmax) or tmax < 0:
+        raise SolverProblem(f"{path}: need n >= 2, m >= 1 and tmax >= 0 (got {n}, {m}, {tmax})")
+    rows = lines[3:]
+    if len(rows) != n:
+        raise SolverProblem(f"{path}: header says n = {n} but {len(rows)} node lines follow")
+    try:
+        table = np.array([[float(v) for v in row] for row in rows])
+    except ValueError:
+        raise SolverProblem(f"{path}: node lines must be three numbers 'x y score'") from None
+    if table.ndim != 2 or table.shape[1] != 3 or not np.all(np.isfinite(table)):
+        raise SolverProblem(f"{path}: node lines must be three finite numbers 'x y score'")
+    return TOPInstance(path.stem.replace(".txt", ""), table[:, :2], table[:, 2], m, tmax)
+
+
+def top_problem(instance: TOPInstance) -> RoutingProblem:
+    n = len(instance.scores)
+    dist = instance.distances
+    score = instance.scores.astype(np.float64).copy()
+    score[[0, n - 1]] = 0.0
+    return RoutingProblem(
+        score=score, travel=dist, cost=TIE_BREAK * dist,
+        customers=np.arange(1, n - 1, dtype=np.int64),
+        start=np.zeros(instance.n_vehicles, dtype=np.int64),
+        end=np.full(instance.n_vehicles, n - 1, dtype=np.int64),
+        budget=np.full(instance.n_vehicles, instance.tmax),
+    )
+
+
+def solve_top(instance: TOPInstance, time_limit_s: float = 10.0, seed: int = 0,
+              iterations: int | None = None, workers: int | None = None,
+              ortools_seconds: float | None = None) -> TOPResult:
+    """Solve a TOP instance: OR-Tools routing for a tenth of the time as the warm start, then
+    the search; lengths are re-checked with real Euclidean distances."""
+    n = len(instance.scores)
+    if ortools_seconds is None:
+        ortools_seconds = 0.1 * time_limit_s if iterations is None else 0.0
+    solution = solve_routing(top_problem(instance), time_limit_s=time_limit_s, seed=seed,
+                             iterations=iterations, workers=workers,
+                             ortools_seconds=ortools_seconds)
+    routes = [[0, *route, n - 1] for route in solution.routes]
+    dist = instance.distances
+    lengths = [float(sum(dist[a, b] for a, b in zip(r[:-1], r[1:], strict=True))) for r in routes]
+    visited = [u for r in routes for u in r[1:-1]]
+    feasible = (all(length <= instance.tmax + 1e-6 for length in lengths)
+                and len(visited) == len(set(visited)))
+    score = float(sum(instance.scores[u] for u in set(visited)))
+    return TOPResult(score, routes, lengths, feasible, solution.seconds, solution.iterations)

@@ -1,0 +1,306 @@
+"""The clairvoyant full-horizon plan of one episode (Eq. 11), and its exact MILP and bound.
+
+Given the damaged nodes, the AUVs' starts and the current field of a freshly reset world, plan
+each AUV's sequence of repairs to maximise
+
+    δ·μ − ω·G   =   Σ_{repaired i} δ/𝓑  −  ω Σ_j G_j        (Eq. 10 without collisions)
+
+within the horizon. This is a team orienteering problem with a cost (``solvers.orienteering``):
+- travel time of a leg = its ground distance at the cruise speed (less half the repair radius,
+  where the AUV stops), rounded up to whole steps, plus the repair time at its end;
+- cost of a leg = ω × (the leg's energy + the hover energy of the repair at its end), where the
+  leg's energy comes from the *same* energy model as the simulator: the straight leg is flown
+  step by step at the cruise speed, each step priced by Eqs. 6-7 on the current field, with the
+  thrust limit; the hover energy is Eq. 5 at the node for the repair time;
+- every route ends wherever it is (a free end point).
+
+The plan tries a few cruise speeds and keeps the best. ``solve_plan_milp`` solves the same
+planning model exactly (cvxpy + HiGHS, MTZ time constraints) for small instances and its LP
+relaxation is an upper bound. Both bound the *planning model*: the simulator adds collisions,
+failures during the episode and the discretisation of arrival, which the model leaves out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from solvers.orienteering import RoutingProblem, solve_routing
+from study.config import ScenarioConfig
+from study.core import NodeRepairCore
+from study.energy import drag_exponent, drag_power_coefficient
+from study.ocean import CurrentField
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    cruise_speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)  # m/s, tried in turn
+    time_limit_s: float = 0.5  # per cruise speed, OR-Tools warm start included
+    ortools_seconds: float = 0.15  # of which OR-Tools routing builds the first solution
+    workers: int = 1
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RepairPlan:
+    routes: list[list[int]]  # world node indices, in repair order, per AUV
+    cruise_speed: float
+    objective: float  # planned δ·μ − ω·G
+    planned_repairs: int
+    planned_energy_j: float
+    to_repair: int  # 𝓑 the plan assumed (nodes damaged at planning time)
+
+
+@dataclass(frozen=True)
+class PlanningModel:
+    """The routing problem of one world plus the bookkeeping to read a plan back."""
+
+    problem: RoutingProblem
+    nodes: np.ndarray  # customer index c ↔ world node nodes[c]
+    cruise_speed: float
+    score_per_repair: float
+    omega_per_j: float
+
+
+# ------------------------------------------------------------------------------ leg costs
+
+
+def leg_energy_and_steps(
+    config: ScenarioConfig, field: CurrentField, origins: np.ndarray, targets: np.ndarray,
+    speed: float, stop_short_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Energy (J) and whole steps of flying straight from each origin to each target.
+
+    ``origins`` [P, 2], ``targets`` [Q, 2] → arrays [P, Q]. Each step commands the ground velocity
+    ``speed`` towards the target (the last step only the distance left), caps the through-water
+    velocity at the thrust limit, and prices the step by Eqs. 6-7 exactly as the simulator does.
+    """
+    dt = config.dt_s
+    k = drag_power_coefficient(config.energy)
+    exponent = drag_exponent(config.energy)
+    thrust = config.auv.thrust_limit_mps
+    position = np.broadcast_to(origins[:, None, :], (len(origins), len(targets), 2)).copy()
+    goal = np.broadcast_to(targets[None, :, :], position.shape)
+    energy = np.zeros(position.shape[:2])
+    steps = np.zeros(position.shape[:2], dtype=np.int64)
+    current = field.velocity(position)
+    max_steps = config.max_steps
+    for _ in range(max_steps):
+        offset = goal - position
+        distance = np.sqrt((offset**2).sum(axis=-1))
+        active = distance > stop_short_m + 1e-9
+        if not active.any():
+            break
+        step_speed = np.minimum(speed, (distance - stop_short_m) / dt)
+        direction = offset / np.maximum(distance, 1e-12)[..., None]
+        commanded = direction * step_speed[..., None]
+        through = commanded - current
+        norm = np.sqrt((through**2).sum(axis=-1, keepdims=True))
+        through *= np.minimum(1.0, thrust / np.maximum(norm, 1e-12))
+        end = position + (current + through) * dt
+        ground = (end - position) / dt
+        mid_end = field.velocity(np.stack(((position + end) * 0.5, end), axis=2))
+        mean = ((ground - current) + (ground - mid_end[:, :, 0]) + (ground - mid_end[:, :, 1])) / 3
+        step_energy = (k * np.sqrt((mean**2).sum(axis=-1)) ** exponent
+                       + config.energy.hotel_power_w) * dt
+        energy += np.where(active, step_energy, 0.0)
+        steps += active
+        position = np.where(active[..., None], end, position)
+        current = np.where(active[..., None], mid_end[:, :, 1], current)
+    return energy, steps
+
+
+def planning_model(core: NodeRepairCore, world: int, cruise_speed: float,
+                   horizon_s: float | None = None) -> PlanningModel:
+    """The planning model of one world as it is now (damaged nodes, AUV positions)."""
+    config = core.config
+    state = core.state
+    nodes = np.flatnonzero(state.damaged[world])
+    # A node being repaired right now is finished by its AUV: leave it out of the plan.
+    busy = {int(state.target[world, j]) for j in range(config.n_auvs) if state.repairing[world, j]}
+    nodes = np.array([m for m in nodes if m not in busy], dtype=np.int64)
+    n_cust, n_auvs = len(nodes), config.n_auvs
+    starts = state.position[world].copy()
+    points = np.concatenate([state.node_position[world, nodes], starts])  # customers, starts
+    stop_short = 0.5 * config.nodes.repair_radius_m
+    energy, steps = leg_energy_and_steps(config, core.current, points, points[:n_cust],
+                                         cruise_speed, stop_short)
+    dt = config.dt_s
+    repair_time = config.nodes.repair_time_s
+    hover_power = drag_power_coefficient(config.energy) * np.sqrt(
+        (core.current.velocity(points[:n_cust]) ** 2).sum(axis=-1)
+    ) ** drag_exponent(config.energy) + config.energy.hotel_power_w
+    omega = config.profit.omega_per_kj / 1000.0
+    size = n_cust + n_auvs + 1  # + the free end point
+    end = size - 1
+    travel = np.zeros((size, size))
+    cost = np.zeros((size, size))
+    # Into a customer: fly there, then the repair (one step to start plus its duration).
+    travel[: n_cust + n_auvs, :n_cust] = steps * dt + repair_time + dt
+    cost[: n_cust + n_auvs, :n_cust] = omega * (energy + hover_power[None, :] * repair_time)
+    big = 1e9  # no arc into a start point
+    travel[:, n_cust:end] = big
+    # An AUV that is repairing now starts its plan when that repair is done.
+    busy_left = np.where(state.repairing[world], state.repair_left[world], 0.0)
+    horizon = (config.max_steps - state.t[world]) * dt if horizon_s is None else horizon_s
+    to_repair = max(int(state.to_repair[world]), 1)
+    score = np.zeros(size)
+    score[:n_cust] = config.profit.delta / to_repair
+    problem = RoutingProblem(
+        score=score, travel=travel, cost=cost,
+        customers=np.arange(n_cust, dtype=np.int64),
+        start=np.arange(n_cust, n_cust + n_auvs, dtype=np.int64),
+        end=np.full(n_auvs, end, dtype=np.int64),
+        budget=np.maximum(horizon - busy_left, 0.0),
+    )
+    return PlanningModel(problem, nodes, cruise_speed, config.profit.delta / to_repair, omega)
+
+
+def plan_world(core: NodeRepairCore, world: int = 0,
+               settings: PlanSettings = PlanSettings()) -> RepairPlan:
+    """The best plan over the cruise speeds tried, for one world of a core."""
+    best: RepairPlan | None = None
+    for speed in settings.cruise_speeds:
+        model = planning_model(core, world, speed)
+        solution = solve_routing(model.problem, time_limit_s=settings.time_limit_s,
+                                 seed=settings.seed, workers=settings.workers,
+                                 ortools_seconds=settings.ortools_seconds)
+        routes = [[int(model.nodes[c]) for c in route] for route in solution.routes]
+        repairs = sum(len(r) for r in solution.routes)
+        energy = (repairs * model.score_per_repair - solution.objective) / max(model.omega_per_j,
+                                                                              1e-300)
+        plan = RepairPlan(routes, speed, solution.objective, repairs,
+                          energy if model.omega_per_j > 0 else math.nan,
+                          max(int(core.state.to_repair[world]), 1))
+        if best is None or plan.objective > best.objective + 1e-12:
+            best = plan
+    assert best is not None
+    return best
+
+
+# ------------------------------------------------------------------------------ exact MILP
+
+
+@dataclass(frozen=True)
+class MILPResult:
+    status: str
+    objective: float  # MILP optimum (or incumbent), planning model
+    bound: float  # the solver's best bound on the MILP optimum
+    lp_bound: float  # LP relaxation value: an upper bound of the planning model
+    routes: list[list[int]]  # customer indices of the routing problem
+    seconds: float
+
+
+def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0) -> MILPResult:
+    """Exact planning MILP and its LP relaxation (cvxpy + HiGHS).
+
+    Variables per route k: x_kab ∈ {0,1} for each arc a→b (start→customer, start→end,
+    customer→customer, customer→end), v_kc ∈ {0,1} visit, τ_kc ≥ 0 arrival time. Constraints:
+    one arc out of the start; in-flow = out-flow = v_kc at each customer; Σ_k v_kc ≤ 1;
+    MTZ τ_kc ≥ τ_ka + t_ac − (T_k + t_ac)(1 − x_kac) (and from the start), τ_kc ≤ T_k v_kc.
+    Objective: Σ score·v − Σ cost·x. Built as sparse matrices so that cvxpy compiles quickly.
+    """
+    import cvxpy as cp
+    import scipy.sparse as sp
+
+    started = time.perf_counter()
+    customers = [int(c) for c in problem.customers]
+    n_c, n_routes = len(customers), problem.n_routes
+    arcs: list[tuple[int, int, int]] = []
+    for k in range(n_routes):
+        s, e = int(problem.start[k]), int(problem.end[k])
+        arcs += [(k, s, e)] + [(k, s, c) for c in customers] + [(k, c, e) for c in customers]
+        arcs += [(k, a, b) for a in customers for b in customers if a != b]
+    arc_index = {arc: i for i, arc in enumerate(arcs)}
+    n_x, n_v = len(arcs), n_routes * n_c
+    n_var = n_x + 2 * n_v  # x, then visits, then arrival times
+
+    def v_col(k: int, c_pos: int) -> int:
+        return n_x + k * n_c + c_pos
+
+    def tau_col(k: int, c_pos: int) -> int:
+        return n_x + n_v + k * n_c + c_pos
+
+    eq_rows, eq_rhs, le_rows, le_rhs = [], [], [], []
+    for k in range(n_routes):
+        s, e = int(problem.start[k]), int(problem.end[k])
+        budget = float(problem.budget[k])
+        eq_rows.append({arc_index[(k, s, b)]: 1.0 for b in [e, *customers]})
+        eq_rhs.append(1.0)
+        for pos, c in enumerate(customers):
+            into = {arc_index[(k, a, c)]: 1.0 for a in [s, *customers] if a != c}
+            out = {arc_index[(k, c, b)]: 1.0 for b in [e, *customers] if b != c}
+            eq_rows += [{**into, v_col(k, pos): -1.0}, {**out, v_col(k, pos): -1.0}]
+            eq_rhs += [0.0, 0.0]
+            # τ_kc ≥ t_sc − M(1 − x_ksc)  ⇔  −τ_kc + M x_ksc ≤ M − t_sc
+            t_sc = float(problem.travel[s, c])
+            big = budget + t_sc
+            le_rows.append({tau_col(k, pos): -1.0, arc_index[(k, s, c)]: big})
+            le_rhs.append(big - t_sc)
+            for pos_a, a in enumerate(customers):
+                if a == c:
+                    continue
+                t_ac = float(problem.travel[a, c])
+                big = budget + t_ac
+                le_rows.append({tau_col(k, pos_a): 1.0, tau_col(k, pos): -1.0,
+                                arc_index[(k, a, c)]: big})
+                le_rhs.append(big - t_ac)
+            le_rows.append({tau_col(k, pos): 1.0, v_col(k, pos): -budget})  # τ ≤ T v
+            le_rhs.append(0.0)
+            # The end is reached within the budget: τ_kc + t_ce ≤ T + M(1 − x_kce).
+            t_ce = float(problem.travel[c, e])
+            le_rows.append({tau_col(k, pos): 1.0, arc_index[(k, c, e)]: t_ce})
+            le_rhs.append(budget)
+    for pos in range(n_c):  # each customer at most once
+        le_rows.append({v_col(k, pos): 1.0 for k in range(n_routes)})
+        le_rhs.append(1.0)
+
+    def matrix(rows: list[dict[int, float]]) -> sp.csr_matrix:
+        data, r_idx, c_idx = [], [], []
+        for r, row in enumerate(rows):
+            for c, value in row.items():
+                r_idx.append(r)
+                c_idx.append(c)
+                data.append(value)
+        return sp.csr_matrix((data, (r_idx, c_idx)), shape=(len(rows), n_var))
+
+    a_eq, a_le = matrix(eq_rows), matrix(le_rows)
+    objective = np.zeros(n_var)
+    for i, (_, a, b) in enumerate(arcs):
+        objective[i] = -float(problem.cost[a, b])
+    for k in range(n_routes):
+        for pos, c in enumerate(customers):
+            objective[v_col(k, pos)] = float(problem.score[c])
+    upper = np.concatenate([np.ones(n_x + n_v), np.repeat(problem.budget, n_c)])
+    results = {}
+    for relaxed in (True, False):
+        z = cp.Variable(n_var)
+        constraints = [a_eq @ z == np.array(eq_rhs), a_le @ z <= np.array(le_rhs), z >= 0,
+                       z <= upper]
+        if not relaxed:
+            integer = cp.Variable(n_x + n_v, boolean=True)
+            constraints.append(z[: n_x + n_v] == integer)
+        model = cp.Problem(cp.Maximize(objective @ z), constraints)
+        options = {} if relaxed else {"time_limit": float(time_limit_s)}
+        try:
+            model.solve(solver=cp.HIGHS, verbose=False, **options)
+        except cp.error.SolverError as err:
+            results[relaxed] = ("error: " + str(err), math.nan, math.nan, [])
+            continue
+        value = float(model.value) if model.value is not None else math.nan
+        routes: list[list[int]] = []
+        if not relaxed and z.value is not None:
+            used = np.asarray(z.value)[:n_x] > 0.5
+            nxt = {(k, a): b for (k, a, b), on in zip(arcs, used, strict=True) if on}
+            for k in range(n_routes):
+                route, here = [], int(problem.start[k])
+                while (k, here) in nxt and nxt[(k, here)] != int(problem.end[k]):
+                    here = nxt[(k, here)]
+                    route.append(here)
+                routes.append(route)
+        results[relaxed] = (str(model.status), value, value, routes)
+    lp, milp = results[True], results[False]
+    return MILPResult(milp[0], milp[1], milp[2], lp[1], milp[3], time.perf_counter() - started)

@@ -1,0 +1,62 @@
+"""The planner as a policy: execute the full-horizon plan in the simulator.
+
+At reset it plans every world (``solvers.planner``) and installs a target allocator that gives
+each AUV the first node of its route that is still damaged and free; the AUV flies there at the
+plan's cruise speed (the commanded ground velocity compensates the current within the thrust
+limit), hovers and repairs, exactly like every other method. When a node fails during the
+episode, that world is re-planned from where its AUVs are, for the time left. So the plan's
+repair rate, energy and collisions are measured by the same simulator as every learner.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from solvers.planner import PlanSettings, RepairPlan, plan_world
+from study.allocation import NO_TARGET
+from study.config import ScenarioConfig
+from study.core import NodeRepairCore
+from study.policies import GreedyController
+
+
+class PlanFollower:
+    def __init__(self, config: ScenarioConfig, seed: int = 0,
+                 settings: PlanSettings | None = None,
+                 replan_settings: PlanSettings | None = None) -> None:
+        self.config = config
+        self.settings = settings or PlanSettings(seed=seed)
+        self.replan_settings = replan_settings or PlanSettings(time_limit_s=0.2, seed=seed)
+        self.core: NodeRepairCore | None = None
+        self.plans: list[RepairPlan] = []
+        self._known_damage: np.ndarray | None = None
+
+    def on_reset(self, core: NodeRepairCore) -> np.ndarray:
+        self.core = core
+        self.plans = [plan_world(core, w, self.settings) for w in range(core.batch_size)]
+        self._known_damage = core.damaged.copy()
+        core.allocate = self.allocate  # this core's targets now follow the plans
+        return core.refresh()
+
+    def allocate(self, priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+        """Each AUV: the first node of its route that it may take now (Eqs. 12-13 hold)."""
+        targets = np.full(priority.shape[:2], NO_TARGET, dtype=np.int64)
+        for w, plan in enumerate(self.plans):
+            taken: set[int] = set()
+            for j, route in enumerate(plan.routes):
+                for node in route:
+                    if feasible[w, j, node] and node not in taken:
+                        targets[w, j] = node
+                        taken.add(node)
+                        break
+        return targets
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        core = self.core
+        if core is None:
+            raise RuntimeError("PlanFollower.act before on_reset: the planner needs the worlds")
+        failed = core.damaged & ~self._known_damage
+        for w in np.flatnonzero(failed.any(axis=1)):
+            self.plans[w] = plan_world(core, int(w), self.replan_settings)
+        self._known_damage = core.damaged.copy()
+        speeds = np.array([[plan.cruise_speed] for plan in self.plans])[:, :, None][:, 0]
+        return GreedyController(self.config, cruise_speed=speeds).act(observations)
