@@ -33,6 +33,7 @@ from typing import Literal
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from solvers.highs import solve_with_highs
 from study.allocation import NO_TARGET, greedy_allocation, register_allocator
 
 Method = Literal["scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy"]
@@ -184,11 +185,11 @@ def _cvxpy(
     problem = cp.Problem(cp.Maximize(cp.sum(cp.multiply(weights, x))), constraints)
     # HiGHS solves the LP by simplex (plus crossover if it used interior point), so it returns a
     # vertex of the polytope, which total unimodularity makes integral; checked below.
-    options: dict[str, object] = {"verbose": False, "output_flag": False}
+    options: dict[str, object] = {}
     if time_limit_s is not None:
         options["time_limit"] = float(time_limit_s)
     try:
-        problem.solve(solver=cp.HIGHS, **options)
+        solve_with_highs(problem, **options)
     except cp.error.SolverError as err:
         raise RuntimeError(str(err)) from None
     columns = np.full(n_rows, NO_TARGET, dtype=np.int64)

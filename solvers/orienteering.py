@@ -24,6 +24,7 @@ machine's speed.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import time
@@ -525,11 +526,11 @@ def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[l
 
     travel_index = routing.RegisterTransitCallback(travel_cb)
     routing.SetArcCostEvaluatorOfAllVehicles(routing.RegisterTransitCallback(cost_cb))
-    capacities = [int(math.floor(b * scale)) for b in problem.budget]
+    capacities = [math.floor(b * scale) for b in problem.budget]
     routing.AddDimensionWithVehicleCapacity(travel_index, 0, capacities, True, "travel")
     for u in problem.customers:
         routing.AddDisjunction([manager.NodeToIndex(int(u))],
-                               int(round(problem.score[u] * value_scale)))
+                               round(problem.score[u] * value_scale))
     params = pywrapcp.DefaultRoutingSearchParameters()
     params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
     params.local_search_metaheuristic = (
@@ -552,7 +553,7 @@ def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[l
 
 def _path_sum(matrix: np.ndarray, start: int, route: list[int], end: int) -> float:
     path = [start, *route, end]
-    return float(sum(matrix[a, b] for a, b in zip(path[:-1], path[1:], strict=True)))
+    return float(sum(matrix[a, b] for a, b in itertools.pairwise(path)))
 
 
 def _reachable_only(problem: RoutingProblem) -> RoutingProblem:
@@ -612,7 +613,8 @@ def read_top(path: str | Path) -> TOPInstance:
     header = {}
     for expected, line in zip(("n", "m", "tmax"), lines[:3], strict=False):
         if len(line) != 2 or line[0] != expected:
-            raise SolverProblem(f"{path}: expected a line '{expected} VALUE', got {' '.join(line)!r}")
+            got = " ".join(line)
+            raise SolverProblem(f"{path}: expected a line '{expected} VALUE', got {got!r}")
         header[expected] = line[1]
     if len(header) < 3:
         raise SolverProblem(f"{path}: missing header lines (need n, m and tmax)")
@@ -661,7 +663,7 @@ def solve_top(instance: TOPInstance, time_limit_s: float = 10.0, seed: int = 0,
                              ortools_seconds=ortools_seconds)
     routes = [[0, *route, n - 1] for route in solution.routes]
     dist = instance.distances
-    lengths = [float(sum(dist[a, b] for a, b in zip(r[:-1], r[1:], strict=True))) for r in routes]
+    lengths = [float(sum(dist[a, b] for a, b in itertools.pairwise(r))) for r in routes]
     visited = [u for r in routes for u in r[1:-1]]
     feasible = (all(length <= instance.tmax + 1e-6 for length in lengths)
                 and len(visited) == len(set(visited)))

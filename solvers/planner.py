@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from solvers.highs import solve_with_highs
 from solvers.orienteering import RoutingProblem, solve_routing
 from study.config import ScenarioConfig
 from study.core import NodeRepairCore
@@ -38,8 +39,8 @@ from study.ocean import CurrentField
 @dataclass(frozen=True)
 class PlanSettings:
     cruise_speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)  # m/s, tried in turn
-    time_limit_s: float = 0.5  # per cruise speed, OR-Tools warm start included
-    ortools_seconds: float = 0.15  # of which OR-Tools routing builds the first solution
+    time_limit_s: float = 0.3  # per cruise speed, OR-Tools warm start included
+    ortools_seconds: float = 0.1  # of which OR-Tools routing builds the first solution
     workers: int = 1
     seed: int = 0
 
@@ -70,13 +71,15 @@ class PlanningModel:
 
 def leg_energy_and_steps(
     config: ScenarioConfig, field: CurrentField, origins: np.ndarray, targets: np.ndarray,
-    speed: float, stop_short_m: float,
+    speed: float, stop_short_m: float, arrive_within_m: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Energy (J) and whole steps of flying straight from each origin to each target.
 
     ``origins`` [P, 2], ``targets`` [Q, 2] → arrays [P, Q]. Each step commands the ground velocity
-    ``speed`` towards the target (the last step only the distance left), caps the through-water
-    velocity at the thrust limit, and prices the step by Eqs. 6-7 exactly as the simulator does.
+    ``speed`` towards a point ``stop_short_m`` before the target (slower on the last step, as the
+    scripted controller does), caps the through-water velocity at the thrust limit, and prices
+    the step by Eqs. 6-7 exactly as the simulator does. The leg ends with the first step that
+    ends within ``arrive_within_m`` of the target (the simulator starts the repair then).
     """
     dt = config.dt_s
     k = drag_power_coefficient(config.energy)
@@ -91,10 +94,10 @@ def leg_energy_and_steps(
     for _ in range(max_steps):
         offset = goal - position
         distance = np.sqrt((offset**2).sum(axis=-1))
-        active = distance > stop_short_m + 1e-9
+        active = distance > arrive_within_m
         if not active.any():
             break
-        step_speed = np.minimum(speed, (distance - stop_short_m) / dt)
+        step_speed = np.clip((distance - stop_short_m) / dt, 0.0, speed)
         direction = offset / np.maximum(distance, 1e-12)[..., None]
         commanded = direction * step_speed[..., None]
         through = commanded - current
@@ -127,7 +130,7 @@ def planning_model(core: NodeRepairCore, world: int, cruise_speed: float,
     points = np.concatenate([state.node_position[world, nodes], starts])  # customers, starts
     stop_short = 0.5 * config.nodes.repair_radius_m
     energy, steps = leg_energy_and_steps(config, core.current, points, points[:n_cust],
-                                         cruise_speed, stop_short)
+                                         cruise_speed, stop_short, config.nodes.repair_radius_m)
     dt = config.dt_s
     repair_time = config.nodes.repair_time_s
     hover_power = drag_power_coefficient(config.energy) * np.sqrt(
@@ -138,8 +141,9 @@ def planning_model(core: NodeRepairCore, world: int, cruise_speed: float,
     end = size - 1
     travel = np.zeros((size, size))
     cost = np.zeros((size, size))
-    # Into a customer: fly there, then the repair (one step to start plus its duration).
-    travel[: n_cust + n_auvs, :n_cust] = steps * dt + repair_time + dt
+    # Into a customer: fly there, then the repair. (The next leg starts from the node itself,
+    # though the AUV stopped up to a repair radius short of it: a small, documented optimism.)
+    travel[: n_cust + n_auvs, :n_cust] = steps * dt + math.ceil(repair_time / dt - 1e-9) * dt
     cost[: n_cust + n_auvs, :n_cust] = omega * (energy + hover_power[None, :] * repair_time)
     big = 1e9  # no arc into a start point
     travel[:, n_cust:end] = big
@@ -188,13 +192,14 @@ def plan_world(core: NodeRepairCore, world: int = 0,
 class MILPResult:
     status: str
     objective: float  # MILP optimum (or incumbent), planning model
-    bound: float  # the solver's best bound on the MILP optimum
+    proven_optimal: bool  # False: time limit hit, ``objective`` is only the incumbent
     lp_bound: float  # LP relaxation value: an upper bound of the planning model
     routes: list[list[int]]  # customer indices of the routing problem
     seconds: float
 
 
-def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0) -> MILPResult:
+def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0,
+                    relaxation_only: bool = False) -> MILPResult:
     """Exact planning MILP and its LP relaxation (cvxpy + HiGHS).
 
     Variables per route k: x_kab ∈ {0,1} for each arc a→b (start→customer, start→end,
@@ -276,7 +281,7 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0) -> MILP
             objective[v_col(k, pos)] = float(problem.score[c])
     upper = np.concatenate([np.ones(n_x + n_v), np.repeat(problem.budget, n_c)])
     results = {}
-    for relaxed in (True, False):
+    for relaxed in (True,) if relaxation_only else (True, False):
         z = cp.Variable(n_var)
         constraints = [a_eq @ z == np.array(eq_rhs), a_le @ z <= np.array(le_rhs), z >= 0,
                        z <= upper]
@@ -286,7 +291,7 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0) -> MILP
         model = cp.Problem(cp.Maximize(objective @ z), constraints)
         options = {} if relaxed else {"time_limit": float(time_limit_s)}
         try:
-            model.solve(solver=cp.HIGHS, verbose=False, **options)
+            solve_with_highs(model, **options)
         except cp.error.SolverError as err:
             results[relaxed] = ("error: " + str(err), math.nan, math.nan, [])
             continue
@@ -302,5 +307,17 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0) -> MILP
                     route.append(here)
                 routes.append(route)
         results[relaxed] = (str(model.status), value, value, routes)
-    lp, milp = results[True], results[False]
-    return MILPResult(milp[0], milp[1], milp[2], lp[1], milp[3], time.perf_counter() - started)
+    lp = results[True]
+    milp = results.get(False, ("not solved", math.nan, math.nan, []))
+    return MILPResult(milp[0], milp[1], milp[0] == "optimal", lp[1], milp[3],
+                      time.perf_counter() - started)
+
+
+def plan_bound(core: NodeRepairCore, world: int = 0,
+               settings: PlanSettings = PlanSettings()) -> float:
+    """An upper bound on δ·μ − ω·G of every plan of the planning model (any cruise speed of
+    ``settings``): the largest LP relaxation over those speeds. See docs/model.md for what it
+    does and does not bound."""
+    return max(solve_plan_milp(planning_model(core, world, speed).problem,
+                               relaxation_only=True).lp_bound
+               for speed in settings.cruise_speeds)

@@ -10,12 +10,17 @@ repair rate, energy and collisions are measured by the same simulator as every l
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from dataclasses import replace
+
 import numpy as np
 
-from solvers.planner import PlanSettings, RepairPlan, plan_world
+from solvers.planner import PlanSettings, RepairPlan, plan_bound, plan_world
 from study.allocation import NO_TARGET
 from study.config import ScenarioConfig
 from study.core import NodeRepairCore
+from study.metrics import METRIC_NAMES
 from study.policies import GreedyController
 
 
@@ -25,7 +30,8 @@ class PlanFollower:
                  replan_settings: PlanSettings | None = None) -> None:
         self.config = config
         self.settings = settings or PlanSettings(seed=seed)
-        self.replan_settings = replan_settings or PlanSettings(time_limit_s=0.2, seed=seed)
+        self.replan_settings = replan_settings or PlanSettings(
+            time_limit_s=0.1, ortools_seconds=0.03, seed=seed)
         self.core: NodeRepairCore | None = None
         self.plans: list[RepairPlan] = []
         self._known_damage: np.ndarray | None = None
@@ -56,7 +62,27 @@ class PlanFollower:
             raise RuntimeError("PlanFollower.act before on_reset: the planner needs the worlds")
         failed = core.damaged & ~self._known_damage
         for w in np.flatnonzero(failed.any(axis=1)):
-            self.plans[w] = plan_world(core, int(w), self.replan_settings)
+            # Re-plan at the speed already chosen or faster: a late failure may need haste.
+            speed = self.plans[w].cruise_speed
+            faster = tuple(v for v in self.replan_settings.cruise_speeds if v >= speed)
+            settings = replace(self.replan_settings, cruise_speeds=faster)
+            self.plans[w] = plan_world(core, int(w), settings)
         self._known_damage = core.damaged.copy()
         speeds = np.array([[plan.cruise_speed] for plan in self.plans])[:, :, None][:, 0]
         return GreedyController(self.config, cruise_speed=speeds).act(observations)
+
+
+def bound_episodes(config: ScenarioConfig, episode_seeds: Sequence[int],
+                   settings: PlanSettings | None = None) -> list[dict[str, float]]:
+    """The planning model's upper bound on net profit for each episode (reset state), as the
+    study's "bound" row: only ``net_profit`` has a value, the other metrics are NaN."""
+    settings = settings or PlanSettings()
+    core = NodeRepairCore(config, batch_size=len(episode_seeds))
+    core.reset(list(episode_seeds))
+    rows = []
+    for world in range(core.batch_size):
+        row = dict.fromkeys(METRIC_NAMES, math.nan)
+        row["net_profit"] = plan_bound(core, world, settings)
+        row["steps"] = math.nan
+        rows.append(row)
+    return rows

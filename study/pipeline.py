@@ -38,7 +38,7 @@ class StudyConfig(_Strict):
 
     name: str = Field("baselines", description="reports go to <out>/<name>/")
     scenarios: tuple[str, ...] = ("calm", "turbulent")
-    methods: tuple[str, ...] = ("random", "greedy controller")
+    methods: tuple[str, ...] = ("random", "greedy controller", "OR-Tools plan", "bound")
     seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
     episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
     overrides: dict[str, Any] = Field(
@@ -98,8 +98,13 @@ def run_study(config: StudyConfig, out_root: Path) -> Path:
     with Progress(len(jobs), f"study {config.name}") as bar:
         for method, scenario, seed in jobs:
             scenario_config = scenarios[scenario]
-            policy = get_method(method).make_policy(scenario_config, seed)
-            episodes = evaluate(scenario_config, policy, episode_seeds(seed, config.episodes))
+            spec = get_method(method)
+            seeds = episode_seeds(seed, config.episodes)
+            if spec.run_episodes is not None:
+                episodes = spec.run_episodes(scenario_config, seed, seeds)
+            else:
+                assert spec.make_policy is not None
+                episodes = evaluate(scenario_config, spec.make_policy(scenario_config, seed), seeds)
             means = mean_metrics(episodes)
             rows.append({"method": method, "scenario": scenario, "seed": seed,
                          **{k: means[k] for k in METRIC_NAMES}, "episodes": len(episodes)})

@@ -7,7 +7,7 @@ A study config naming an unknown method fails at load, before any work starts.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -17,12 +17,20 @@ from study.policies import GreedyController, Policy, RandomPolicy
 MethodKind = Literal["baseline", "solver", "learner", "bound"]
 
 
+EpisodeRunner = Callable[[ScenarioConfig, int, Sequence[int]], list[dict[str, float]]]
+
+
 @dataclass(frozen=True)
 class MethodSpec:
+    """A method of the study. Policies are evaluated in the simulator; a method that is not a
+    policy (the bound) gives ``run_episodes`` instead: (scenario, seed, episode seeds) → one
+    metrics dict per episode, NaN where it has no value."""
+
     name: str  # as it appears in results.csv and the report
     kind: MethodKind
-    make_policy: Callable[[ScenarioConfig, int], Policy]
+    make_policy: Callable[[ScenarioConfig, int], Policy] | None
     description: str = ""
+    run_episodes: EpisodeRunner | None = None
 
 
 _METHODS: dict[str, MethodSpec] = {}
@@ -75,5 +83,23 @@ register_method(
         "solver",
         _plan_follower,
         "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
+    )
+)
+
+
+def _plan_bound_episodes(config: ScenarioConfig, seed: int,
+                         episode_seeds: Sequence[int]) -> list[dict[str, float]]:
+    from solvers.policy import bound_episodes
+
+    return bound_episodes(config, episode_seeds)
+
+
+register_method(
+    MethodSpec(
+        "bound",
+        "bound",
+        None,
+        "LP-relaxation upper bound of the planning model's net profit (docs/model.md)",
+        run_episodes=_plan_bound_episodes,
     )
 )

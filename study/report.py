@@ -52,6 +52,8 @@ def mean_and_ci(values: list[float], level: float = 0.95) -> tuple[float, float,
 
 
 def _cell(values: list[float]) -> str:
+    if all(math.isnan(v) for v in values):
+        return "–"  # e.g. the bound has only a net profit
     mean, low, high = mean_and_ci(values)
     if math.isnan(low):
         return f"{mean:.3g}"

@@ -1,6 +1,7 @@
 """The assignment solvers against scipy, against the OR-Library optima, and on bad input."""
 
 import csv
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ SHAPES = [(1, 1), (2, 5), (5, 2), (4, 4), (10, 30), (7, 3), (20, 50)]
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("kind", ["ties", "real", "sparse"])
 def test_exact_methods_match_scipy(method, shape, kind):
-    rng = np.random.default_rng(hash((shape, kind)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(repr((shape, kind)).encode()))
     if kind == "ties":  # few distinct integer values: many optimal assignments
         profit = rng.integers(0, 3, size=shape).astype(float)
         feasible = np.ones(shape, dtype=bool)

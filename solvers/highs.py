@@ -1,0 +1,44 @@
+"""Solve a cvxpy problem with HiGHS without its banner on standard output.
+
+HiGHS prints a copyright banner to file descriptor 1 the first time a process creates a solver,
+whatever the options say; on ``python -m solvers assign --json`` that would corrupt the JSON.
+The banner is written by C code, so ``sys.stdout`` redirection does not catch it: the file
+descriptor itself is pointed at /dev/null for the duration of the solve.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+_LOCK = threading.Lock()  # the descriptor swap is process-wide
+
+
+@contextlib.contextmanager
+def _stdout_to_devnull() -> Iterator[None]:
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):  # no real descriptor 1 (e.g. a captured stream): nothing to do
+        yield
+        return
+    with _LOCK:
+        try:
+            with open(os.devnull, "w") as devnull:
+                os.dup2(devnull.fileno(), 1)
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def solve_with_highs(problem: Any, **options: Any) -> None:
+    """``problem.solve(solver=HIGHS, verbose=False, output_flag=False, **options)``, quietly."""
+    import cvxpy as cp
+
+    with _stdout_to_devnull():
+        problem.solve(solver=cp.HIGHS, verbose=False, output_flag=False, **options)
