@@ -38,8 +38,11 @@ def test_study_smoke_writes_results_and_report(tmp_path):
         rows = list(csv.DictReader(handle))
     assert list(rows[0]) == ["method", "scenario", "seed", "cumulative_reward", "repair_rate",
                              "energy_kj", "collisions", "net_profit", "episodes"]
-    assert len(rows) == 2 * 2 * 2  # methods × scenarios × seeds
-    assert {r["method"] for r in rows} == {"random", "greedy controller"}
+    assert len(rows) == 4 * 2 * 2  # methods × scenarios × seeds
+    assert {r["method"] for r in rows} == {"random", "greedy controller", "OR-Tools plan", "bound"}
+    for row in rows:
+        if row["method"] == "bound":  # the bound has a net profit and nothing else
+            assert row["repair_rate"] == "nan" and float(row["net_profit"]) > 0
     report = (folder / "report.md").read_text()
     assert "## Scenario `turbulent`" in report and "Table I" in report
     assert (folder / "study.toml").exists() and (folder / "scenarios" / "calm.toml").exists()

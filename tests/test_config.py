@@ -65,7 +65,7 @@ def test_config_object_passes_through_with_overrides():
         ({"dt_s": -1}, "dt_s = -1"),
         ({"nodes": {"typo_field": 1}}, "unknown key 'nodes.typo_field' (allowed keys:"),
         ({"colour": "red"}, "unknown key 'colour'"),
-        ({"allocator": "magic"}, "allocator = 'magic': Input should be 'greedy' or 'exact'"),
+        ({"allocator": "magic"}, "allocator = 'magic': Input should be 'greedy', 'exact', 'ortools'"),
         ({"energy__drag_law": "cubic"}, "energy.drag_law = 'cubic'"),
         ({"n_auvs": "two"}, "n_auvs = 'two': Input should be a valid integer"),
         ({"auv__speed_min_mps": 3.0}, "speed_min_mps must be <= auv.speed_max_mps"),
