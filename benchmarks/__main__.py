@@ -6,7 +6,7 @@ import argparse
 import importlib
 import sys
 
-SUITES = {"env": "benchmarks.env"}
+SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers"}
 
 
 def main(argv: list[str] | None = None) -> int:

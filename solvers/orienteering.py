@@ -454,7 +454,8 @@ def solve_routing(
             for round_index, (its, a, b) in enumerate(chunks):
                 search.run(its, a, b, worker_seed + round_index)
             return
-        deadline = started + float(time_limit_s or 0.0)
+        # A small margin for the last chunk and for reading the result back.
+        deadline = started + float(time_limit_s or 0.0) * 0.995 - 0.02
         round_index = 0
         chunk = 50
         while True:
@@ -468,8 +469,8 @@ def solve_routing(
             search.run(chunk, a, max(a * 0.97, t_end), worker_seed + round_index)
             spent = time.perf_counter() - tick
             round_index += 1
-            # Aim for about 0.2 s per chunk so the deadline is kept.
-            chunk = int(max(10, min(5000, chunk * 0.2 / max(spent, 1e-4))))
+            # Aim for about 0.05 s per chunk so the deadline is kept.
+            chunk = int(max(10, min(5000, chunk * 0.05 / max(spent, 1e-4))))
 
     if n_workers == 1:
         work(0)
@@ -515,7 +516,11 @@ def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[l
     routing = pywrapcp.RoutingModel(manager)
     scale = 1000.0 / max(float(np.max(problem.budget)), 1e-9) * 1000.0
     travel = np.ceil(np.minimum(problem.travel, 1e12) * scale).astype(np.int64)
-    value_scale = 1e6 / max(float(np.max(problem.score)), 1e-9)
+    # One integer scale for scores (the drop penalties) and costs keeps their ratio exact; it is
+    # as large as int64 allows, so that tiny costs (the TOP's length tie-break) keep resolution
+    # and guided local search has real arc costs to work on.
+    total = float(problem.score[problem.customers].sum()) + float(np.max(problem.cost)) * n
+    value_scale = 1e15 / max(total, 1e-9)
     cost = np.round(problem.cost * value_scale).astype(np.int64)
 
     def travel_cb(i: int, j: int) -> int:

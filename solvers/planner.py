@@ -206,6 +206,7 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0,
     customer→customer, customer→end), v_kc ∈ {0,1} visit, τ_kc ≥ 0 arrival time. Constraints:
     one arc out of the start; in-flow = out-flow = v_kc at each customer; Σ_k v_kc ≤ 1;
     MTZ τ_kc ≥ τ_ka + t_ac − (T_k + t_ac)(1 − x_kac) (and from the start), τ_kc ≤ T_k v_kc.
+    Valid inequalities: Σ_arcs t_ab x_kab ≤ T_k per route, x_kac + x_kca ≤ (v_ka + v_kc)/2.
     Objective: Σ score·v − Σ cost·x. Built as sparse matrices so that cvxpy compiles quickly.
     """
     import cvxpy as cp
@@ -262,6 +263,18 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0,
     for pos in range(n_c):  # each customer at most once
         le_rows.append({v_col(k, pos): 1.0 for k in range(n_routes)})
         le_rhs.append(1.0)
+    # Valid inequalities that the MTZ rows imply only weakly, for a much tighter relaxation:
+    # each route's total travel within its budget (a knapsack over its arcs), and no 2-cycles.
+    for k in range(n_routes):
+        le_rows.append({i: float(problem.travel[a, b]) for i, (kk, a, b) in enumerate(arcs)
+                        if kk == k and problem.travel[a, b] > 0})
+        le_rhs.append(float(problem.budget[k]))
+        for pos_a, a in enumerate(customers):
+            for pos_c in range(pos_a + 1, n_c):
+                c = customers[pos_c]
+                le_rows.append({arc_index[(k, a, c)]: 1.0, arc_index[(k, c, a)]: 1.0,
+                                v_col(k, pos_a): -0.5, v_col(k, pos_c): -0.5})
+                le_rhs.append(0.0)
 
     def matrix(rows: list[dict[int, float]]) -> sp.csr_matrix:
         data, r_idx, c_idx = [], [], []
