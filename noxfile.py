@@ -1,8 +1,8 @@
-"""Project sessions: ``nox -s tests``, ``nox -s lint``, ``nox -s study``, ``nox -s bench -- env``.
+"""Project sessions: ``nox -s tests``, ``nox -s lint``, ``nox -s study``, ``nox -s bench -- SUITE``.
 
-Heavy installs happen once per session venv; ``nox -R`` reuses them locally. When torch is
-needed (later issues) it is installed as ``torch==2.13.0`` *before* the project, so that no
-bare ``torch`` requirement pulls a multi-GB CUDA build.
+Heavy installs happen once per session venv; ``nox -R`` reuses them locally. torch is installed
+as ``torch==2.13.0`` *before* the project, so that no bare ``torch`` requirement pulls a
+multi-GB CUDA build.
 """
 
 from __future__ import annotations
@@ -16,7 +16,11 @@ nox.options.default_venv_backend = "venv"
 PYTHON = "3.11"
 
 
+TORCH = "torch==2.13.0"  # a local CPU wheel; a bare "torch" may pull a multi-GB CUDA build
+
+
 def _install(session: nox.Session, *extras: str) -> None:
+    session.install(TORCH)
     target = f".[{','.join(extras)}]" if extras else "."
     session.install("-e", target)
 
@@ -45,8 +49,6 @@ def study(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Benchmarks: ``nox -s bench -- env`` (more suites come with later issues)."""
+    """Benchmarks: ``nox -s bench -- env | solvers | expert`` (``--quick`` for short runs)."""
     _install(session, "bench")
-    suites = session.posargs or ["env"]
-    for suite in suites:
-        session.run("python", "-m", "benchmarks", suite)
+    session.run("python", "-m", "benchmarks", *(session.posargs or ["env"]))

@@ -6,7 +6,7 @@ import argparse
 import importlib
 import sys
 
-SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers"}
+SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers", "expert": "benchmarks.expert"}
 
 
 def main(argv: list[str] | None = None) -> int:

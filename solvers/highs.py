@@ -12,6 +12,7 @@ import contextlib
 import os
 import sys
 import threading
+import warnings
 from collections.abc import Iterator
 from typing import Any
 
@@ -40,5 +41,8 @@ def solve_with_highs(problem: Any, **options: Any) -> None:
     """``problem.solve(solver=HIGHS, verbose=False, output_flag=False, **options)``, quietly."""
     import cvxpy as cp
 
-    with _stdout_to_devnull():
+    with _stdout_to_devnull(), warnings.catch_warnings():
+        # cvxpy warns "Solution may be inaccurate" when a time limit stops HiGHS; the status
+        # ("user_limit") already says so, and the callers report it.
+        warnings.simplefilter("ignore", UserWarning)
         problem.solve(solver=cp.HIGHS, verbose=False, output_flag=False, **options)

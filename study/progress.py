@@ -10,12 +10,16 @@ from typing import TextIO
 class Progress:
     """``with Progress(total, "evaluate") as bar: ... bar.advance()``."""
 
-    def __init__(self, total: int, label: str, unit: str = "job", stream: TextIO | None = None):
+    def __init__(self, total: int, label: str, unit: str = "job", stream: TextIO | None = None,
+                 start_at: int = 0):
+        """``start_at``: work already done before this run (a resumed job); the rate and the
+        ETA count only what this run does."""
         self.total = max(total, 1)
         self.label = label
         self.unit = unit
         self.stream = stream if stream is not None else sys.stderr
-        self.done = 0
+        self.done = start_at
+        self._start_at = start_at
         self.start = time.perf_counter()
         self._last_draw = 0.0
 
@@ -38,7 +42,7 @@ class Progress:
             return
         self._last_draw = now
         elapsed = now - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
+        rate = (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
         remaining = (self.total - self.done) / rate if rate > 0 else float("nan")
         eta = f"{remaining:5.0f}s" if remaining == remaining else "    ?"
         line = (

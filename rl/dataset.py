@@ -1,0 +1,435 @@
+"""The offline dataset: expert rollouts as joint arrays, validated on load, exportable to Minari.
+
+Layout (OG-MARL style, E episodes, T = the scenario's step limit, N AUVs, D observation size):
+
+    observations   (E, T+1, N, D) float32   o_0 … o_T (o_{len} is the last, final observation)
+    actions        (E, T, N, 2)   float32
+    rewards        (E, T, N)      float32   the weighted sum of the reward terms
+    reward_term/K  (E, T, N)      float32   each term of Eqs. 15-19 (NaN where unknown: replay)
+    terminations   (E, T)         bool      every damaged node repaired
+    truncations    (E, T)         bool      the step limit
+    lengths        (E,)           int64     steps ≥ length are padding (zeros)
+    episode_seeds  (E,)           int64     −1 where unknown (replay)
+
+plus ``metadata`` (JSON): the scenario config, the mixture and its parts, the expert's checkpoint
+SHA-256, reference returns of the expert and of a random policy (for the normalised score
+100·(R − R_random)/(R_expert − R_random)), and a SHA-256 checksum of every array. Files are
+NumPy ``.npz``, written to a temporary file and renamed; ``load_dataset`` checks the format,
+the shapes, the dtypes and the checksum, and raises ``DatasetError`` with one line naming the
+file when anything is off — nothing is silently dropped.
+
+Mixtures (``MIXTURES``), after D4RL: ``expert`` (the final expert, sampled actions), ``noisy``
+(the deterministic expert plus Gaussian action noise σ = 0.3), ``medium`` (the checkpoint
+nearest a third of the training steps), ``random``, ``replay`` (the expert's own replay buffer,
+most recent complete episodes), ``medium-expert`` (half each).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from study.config import ScenarioConfig, load_scenario, scenario_to_toml
+from study.core import REWARD_TERMS, NodeRepairCore
+from study.evaluate import episode_seeds, evaluate, mean_metrics
+from study.policies import Policy, RandomPolicy
+
+FORMAT = "node-repair-dataset"
+VERSION = 1
+NOISE_STD = 0.3
+MEDIUM_FRACTION = 1 / 3
+MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
+    "expert": (("expert", 1.0),),
+    "noisy": (("noisy", 1.0),),
+    "medium": (("medium", 1.0),),
+    "random": (("random", 1.0),),
+    "replay": (("replay", 1.0),),
+    "medium-expert": (("medium", 0.5), ("expert", 0.5)),
+}
+TERM_KEYS = tuple(f"reward_term/{name}" for name in REWARD_TERMS)
+
+
+class DatasetError(ValueError):
+    """A dataset file that cannot be used; the message is one line naming the file."""
+
+
+@dataclass
+class Dataset:
+    arrays: dict[str, np.ndarray]
+    metadata: dict[str, Any]
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.arrays["lengths"].shape[0])
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.arrays["actions"].shape[2])
+
+    def agent_transitions(self, agent: int) -> dict[str, np.ndarray]:
+        """One agent's flat transitions (s, a, r, s', terminal), padding removed: what a
+        decentralised offline learner trains on."""
+        a = self.arrays
+        valid = np.arange(a["actions"].shape[1])[None, :] < a["lengths"][:, None]  # (E, T)
+        return {
+            "observations": a["observations"][:, :-1, agent][valid],
+            "actions": a["actions"][:, :, agent][valid],
+            "rewards": a["rewards"][:, :, agent][valid],
+            "next_observations": a["observations"][:, 1:, agent][valid],
+            "terminals": a["terminations"][valid],
+            "timeouts": a["truncations"][valid],
+        }
+
+
+# ------------------------------------------------------------------------------ rollouts
+
+
+def rollout(config: ScenarioConfig, policy: Policy, seeds: Sequence[int],
+            max_worlds: int = 256) -> dict[str, np.ndarray]:
+    """Run one episode per seed on the batched core (``max_worlds`` at a time) and record it."""
+    chunks = [list(seeds[i:i + max_worlds]) for i in range(0, len(seeds), max_worlds)]
+    parts = [_rollout_chunk(config, policy, chunk) for chunk in chunks]
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int]):
+    E, T, N = len(seeds), config.max_steps, config.n_auvs
+    core = NodeRepairCore(config, batch_size=E)
+    observations = core.reset(seeds)
+    on_reset = getattr(policy, "on_reset", None)
+    if on_reset is not None:
+        replaced = on_reset(core)
+        observations = observations if replaced is None else replaced
+    D = observations.shape[-1]
+    out = {
+        "observations": np.zeros((E, T + 1, N, D), np.float32),
+        "actions": np.zeros((E, T, N, 2), np.float32),
+        "rewards": np.zeros((E, T, N), np.float32),
+        **{key: np.zeros((E, T, N), np.float32) for key in TERM_KEYS},
+        "terminations": np.zeros((E, T), bool),
+        "truncations": np.zeros((E, T), bool),
+        "lengths": np.zeros(E, np.int64),
+        "episode_seeds": np.asarray(seeds, np.int64),
+    }
+    out["observations"][:, 0] = observations
+    running = np.ones(E, dtype=bool)
+    for t in range(T):
+        actions = np.clip(policy.act(observations), -1.0, 1.0)
+        step = core.step(actions)
+        live = np.flatnonzero(running)
+        out["actions"][live, t] = actions[live]
+        out["rewards"][live, t] = step.rewards[live]
+        for name, key in zip(REWARD_TERMS, TERM_KEYS, strict=True):
+            out[key][live, t] = step.reward_terms[name][live]
+        out["observations"][live, t + 1] = step.observations[live]
+        out["terminations"][live, t] = step.terminated[live]
+        out["truncations"][live, t] = step.truncated[live] & ~step.terminated[live]
+        ended = live[(step.terminated | step.truncated)[live]]
+        out["lengths"][ended] = t + 1
+        running[ended] = False
+        observations = step.observations
+        if not running.any():
+            break
+    return out
+
+
+def replay_episodes(buffer_paths: list[Path], episodes: int) -> dict[str, np.ndarray]:
+    """The most recent complete episodes of the agents' SB3 replay buffers, as joint arrays.
+
+    The buffers of all agents were filled in lockstep (one row per batched step, one column
+    per world), so row r, column w is the same joint transition in every agent's buffer. An
+    episode is cut at its ``done``; the first one of a wrapped buffer may have lost its start
+    and the last may be unfinished: both are dropped. Reward terms are not in a replay buffer:
+    they are NaN.
+    """
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    buffers = [load_from_pkl(path) for path in buffer_paths]
+    first = buffers[0]
+    rows = first.buffer_size if first.full else first.pos
+    order = (np.concatenate([np.arange(first.pos, first.buffer_size), np.arange(first.pos)])
+             if first.full else np.arange(rows))
+    found: list[tuple[int, int, np.ndarray]] = []  # (end row rank, world, rows of the episode)
+    for w in range(first.n_envs):
+        dones = first.dones[order, w] > 0.5
+        ends = np.flatnonzero(dones)
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
+            if k == 0 and first.full:
+                continue  # may have started before the oldest row kept
+            found.append((int(e), w, order[s:e + 1]))
+    found.sort(key=lambda item: item[0])
+    chosen = found[-episodes:] if episodes > 0 else []
+    if not chosen:
+        raise DatasetError(f"{buffer_paths[0]}: the replay buffer holds no complete episode")
+    T = max(len(rows_) for _, _, rows_ in chosen)
+    E, N, D = len(chosen), len(buffers), first.observations.shape[-1]
+    out = {
+        "observations": np.zeros((E, T + 1, N, D), np.float32),
+        "actions": np.zeros((E, T, N, 2), np.float32),
+        "rewards": np.zeros((E, T, N), np.float32),
+        **{key: np.full((E, T, N), np.nan, np.float32) for key in TERM_KEYS},
+        "terminations": np.zeros((E, T), bool),
+        "truncations": np.zeros((E, T), bool),
+        "lengths": np.zeros(E, np.int64),
+        "episode_seeds": np.full(E, -1, np.int64),
+    }
+    for e, (_, w, rows_) in enumerate(chosen):
+        L = len(rows_)
+        out["lengths"][e] = L
+        for j, buf in enumerate(buffers):
+            out["observations"][e, :L, j] = buf.observations[rows_, w]
+            out["observations"][e, L, j] = buf.next_observations[rows_[-1], w]
+            out["actions"][e, :L, j] = buf.actions[rows_, w]
+            out["rewards"][e, :L, j] = buf.rewards[rows_, w]
+        timeout = first.timeouts[rows_[-1], w] > 0.5
+        out["truncations"][e, L - 1] = timeout
+        out["terminations"][e, L - 1] = not timeout
+    return out
+
+
+def _pad_and_join(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate rollouts whose time axes differ (pad with zeros, NaN for reward terms)."""
+    T = max(p["actions"].shape[1] for p in parts)
+    joined = {}
+    for key in parts[0]:
+        pieces = []
+        for p in parts:
+            value = p[key]
+            if value.ndim >= 2 and key != "episode_seeds":
+                extra = T + (1 if key == "observations" else 0) - value.shape[1]
+                if extra:
+                    pad = [(0, 0), (0, extra)] + [(0, 0)] * (value.ndim - 2)
+                    fill = np.nan if key in TERM_KEYS else 0
+                    value = np.pad(value, pad, constant_values=fill)
+            pieces.append(value)
+        joined[key] = np.concatenate(pieces)
+    return joined
+
+
+# ------------------------------------------------------------------------------ collection
+
+
+def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int = 0,
+            max_worlds: int = 256) -> Dataset:
+    """Roll the expert of a MAISAC run out into a dataset of the named mixture."""
+    import torch
+
+    from rl.maisac import ExpertPolicy, file_sha256, load_models
+
+    if mixture not in MIXTURES:
+        raise DatasetError(f"unknown mixture '{mixture}' (known: {', '.join(MIXTURES)})")
+    run_dir = Path(expert_dir)  # a MAISAC run folder, or its expert/ subfolder
+    if run_dir.name == "expert" and not (run_dir / "expert").is_dir():
+        run_dir = run_dir.parent
+    expert_path = run_dir / "expert"
+    info_path = expert_path / "expert.json"
+    if not info_path.exists():
+        raise DatasetError(f"{expert_dir}: no trained expert here (expected expert/expert.json)")
+    info = json.loads(info_path.read_text(encoding="utf-8"))
+    config = load_scenario(info["scenario"], **info["overrides"])
+    torch.manual_seed(seed)
+    models = load_models(expert_path)
+    seeds_all = episode_seeds(seed, episodes)
+    parts, described, offset = [], [], 0
+    for source, share in MIXTURES[mixture]:
+        count = episodes - offset if source == MIXTURES[mixture][-1][0] else round(share * episodes)
+        seeds = seeds_all[offset:offset + count]
+        offset += count
+        if source == "replay":
+            latest = (run_dir / "checkpoints" / "latest").read_text(encoding="utf-8").strip()
+            folder = run_dir / "checkpoints" / latest
+            paths = sorted(folder.glob("agent*_buffer.pkl"), key=lambda p: int(p.stem[5:-7]))
+            parts.append(replay_episodes(paths, count))
+            described.append({"source": "replay", "episodes": int(parts[-1]["lengths"].size),
+                              "checkpoint": latest})
+            continue
+        policy, note = _source_policy(source, models, run_dir, info, seed)
+        parts.append(rollout(config, policy, seeds, max_worlds))
+        described.append({"source": source, "episodes": count, **note})
+    arrays = _pad_and_join(parts)
+    reference_seeds = episode_seeds(seed + 1, min(episodes, 10))
+    expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
+    random_return = mean_metrics(evaluate(config, RandomPolicy(seed), reference_seeds))
+    metadata = {
+        "format": FORMAT,
+        "version": VERSION,
+        "mixture": mixture,
+        "parts": described,
+        "scenario_name": info["scenario"],
+        "scenario_overrides": info["overrides"],
+        "scenario_toml": scenario_to_toml(config),
+        "n_agents": config.n_auvs,
+        "collection_seed": seed,
+        "expert_sha256": info["sha256"],
+        "expert_steps": info["steps"],
+        "reference_returns": {"expert": expert_return["cumulative_reward"],
+                              "random": random_return["cumulative_reward"],
+                              "episode_seeds": reference_seeds,
+                              "what": "mean over AUVs of each AUV's undiscounted return"},
+        "expert_files_sha256": file_sha256(sorted(expert_path.glob("agent*.zip"))),
+    }
+    return Dataset(arrays, metadata)
+
+
+def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: int):
+    from rl.maisac import ExpertPolicy, load_models
+
+    if source == "expert":
+        return ExpertPolicy(models, deterministic=False), {}
+    if source == "noisy":
+        return ExpertPolicy(models, deterministic=True, noise_std=NOISE_STD, seed=seed), {
+            "noise_std": NOISE_STD}
+    if source == "random":
+        return RandomPolicy(seed), {}
+    if source == "medium":
+        folders = sorted((run_dir / "checkpoints").glob("step_*[0-9]"))
+        if not folders:
+            raise DatasetError(f"{run_dir}: no checkpoints, so no partially trained policy")
+        wanted = MEDIUM_FRACTION * info["steps"]
+        folder = min(folders, key=lambda f: abs(int(f.name[5:]) - wanted))
+        return ExpertPolicy(load_models(folder), deterministic=False), {
+            "checkpoint": folder.name}
+    raise DatasetError(f"unknown source '{source}'")
+
+
+# ------------------------------------------------------------------------------ files
+
+
+def checksum(arrays: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(arrays):
+        value = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}|{value.dtype.str}|{value.shape}|".encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
+def save_dataset(dataset: Dataset, path: Path) -> Path:
+    """Write the dataset atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    metadata = {**dataset.metadata, "checksum": checksum(dataset.arrays)}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez(handle, metadata=np.array(json.dumps(metadata)), **dataset.arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dataset.metadata = metadata
+    return path
+
+
+REQUIRED = {
+    "observations": (np.float32, 4), "actions": (np.float32, 4), "rewards": (np.float32, 3),
+    **{key: (np.float32, 3) for key in TERM_KEYS},
+    "terminations": (np.bool_, 2), "truncations": (np.bool_, 2), "lengths": (np.int64, 1),
+    "episode_seeds": (np.int64, 1),
+}
+
+
+def load_dataset(path: Path) -> Dataset:
+    """Read and validate a dataset; ``DatasetError`` (one line, naming the file) if unusable."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such dataset file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as err:
+        raise DatasetError(f"{path}: not a readable dataset (truncated or corrupted?): "
+                           f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+                           ) from None
+    if "metadata" not in arrays:
+        raise DatasetError(f"{path}: no metadata entry: not a {FORMAT} file")
+    try:
+        metadata = json.loads(str(arrays.pop("metadata")))
+    except json.JSONDecodeError:
+        raise DatasetError(f"{path}: the metadata entry is not valid JSON") from None
+    if metadata.get("format") != FORMAT or metadata.get("version") != VERSION:
+        raise DatasetError(f"{path}: format {metadata.get('format')!r} version "
+                           f"{metadata.get('version')!r}, expected {FORMAT!r} {VERSION}")
+    for key, (dtype, ndim) in REQUIRED.items():
+        if key not in arrays:
+            raise DatasetError(f"{path}: missing array '{key}'")
+        if arrays[key].dtype != dtype or arrays[key].ndim != ndim:
+            raise DatasetError(f"{path}: array '{key}' is {arrays[key].dtype}[{arrays[key].ndim}-D]"
+                               f", expected {np.dtype(dtype)}[{ndim}-D]")
+    unexpected = set(arrays) - set(REQUIRED)
+    if unexpected:
+        raise DatasetError(f"{path}: unexpected arrays {sorted(unexpected)}")
+    E, T, N, _ = arrays["actions"].shape
+    expected_shapes = {"observations": (E, T + 1, N), "rewards": (E, T, N),
+                       "terminations": (E, T), "truncations": (E, T), "lengths": (E,),
+                       "episode_seeds": (E,), **{key: (E, T, N) for key in TERM_KEYS}}
+    for key, prefix in expected_shapes.items():
+        if arrays[key].shape[: len(prefix)] != prefix:
+            raise DatasetError(f"{path}: array '{key}' has shape {arrays[key].shape}, expected "
+                               f"{prefix} first")
+    if np.any(arrays["lengths"] < 1) or np.any(arrays["lengths"] > T):
+        raise DatasetError(f"{path}: episode lengths outside 1..{T}")
+    if metadata.get("checksum") != checksum(arrays):
+        raise DatasetError(f"{path}: checksum mismatch: the file was modified or corrupted")
+    return Dataset(arrays, metadata)
+
+
+# ------------------------------------------------------------------------------ Minari
+
+
+def export_minari(dataset: Dataset, prefix: str) -> list[str]:
+    """One Minari dataset per agent, ``{prefix}-agent{j}-v0`` (``data_format="arrow"``), under
+    ``MINARI_DATASETS_PATH``. Its evaluation environment is the single-agent view
+    ``NodeRepair-v0`` of the same scenario with that agent learning."""
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    import study.gym_env  # noqa: F401  (registers NodeRepair-v0)
+
+    a = dataset.arrays
+    D = a["observations"].shape[-1]
+    obs_space = gym.spaces.Box(-1.0, 1.0, (D,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    ids = []
+    for j in range(dataset.n_agents):
+        episodes = []
+        for e in range(dataset.n_episodes):
+            L = int(a["lengths"][e])
+            seed = int(a["episode_seeds"][e])
+            episodes.append(EpisodeBuffer(
+                id=e, seed=seed if seed >= 0 else None,
+                observations=a["observations"][e, :L + 1, j].copy(),
+                actions=a["actions"][e, :L, j].copy(),
+                rewards=a["rewards"][e, :L, j].astype(np.float64).tolist(),
+                terminations=a["terminations"][e, :L].tolist(),
+                truncations=a["truncations"][e, :L].tolist(),
+                infos={},
+            ))
+        dataset_id = f"{prefix}-agent{j}-v0"
+        eval_env = gym.spec("NodeRepair-v0")
+        eval_env = eval_env.__class__(**{**eval_env.__dict__, "kwargs": {
+            "scenario": dataset.metadata["scenario_name"], "agent": j,
+            **dataset.metadata["scenario_overrides"]}})
+        minari.create_dataset_from_buffers(
+            dataset_id=dataset_id, buffer=episodes, eval_env=eval_env,
+            algorithm_name=f"MAISAC ({dataset.metadata['mixture']} mixture), agent {j}",
+            observation_space=obs_space, action_space=act_space,
+            description=f"Node-repair agent {j} of a {dataset.n_agents}-AUV dataset; the "
+                        f"other AUVs' data is in the sibling datasets.",
+            data_format="arrow",
+        )
+        ids.append(dataset_id)
+    return ids

@@ -1,0 +1,157 @@
+"""The offline dataset: rollouts, mixtures, round trip, corruption, Minari export, CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rl.config import ExpertConfig, SACConfig
+from rl.dataset import (
+    MIXTURES,
+    TERM_KEYS,
+    DatasetError,
+    collect,
+    export_minari,
+    load_dataset,
+    rollout,
+    save_dataset,
+)
+from rl.maisac import MAISACTrainer
+from study.config import load_scenario
+from study.env import parallel_env
+from study.policies import GreedyController
+
+ROOT = Path(__file__).resolve().parents[1]
+OVERRIDES = {"max_steps": 40, "n_nodes": 8}
+
+
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("expert")
+    config = ExpertConfig(scenario="calm", overrides=OVERRIDES, steps=480, seed=1, n_worlds=4,
+                          checkpoint_every=160, eval_episodes=2,
+                          sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
+                                        hidden=(32, 32)))
+    MAISACTrainer(config, out).train(progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def expert_dataset(expert_run):
+    return collect(expert_run, episodes=5, mixture="expert", seed=0)
+
+
+def test_rollout_records_what_the_parallel_env_shows():
+    """The batched recorder and the PettingZoo environment agree step by step."""
+    config = load_scenario("turbulent", **OVERRIDES)
+    data = rollout(config, GreedyController(config), [11, 12])
+    env = parallel_env(config)
+    for e, seed in enumerate([11, 12]):
+        observations, _ = env.reset(seed=seed)
+        controller = GreedyController(config)
+        for t in range(int(data["lengths"][e])):
+            stacked = np.stack([observations[a] for a in env.possible_agents])
+            assert np.allclose(stacked, data["observations"][e, t], atol=1e-6)
+            actions = controller.act(stacked[None])[0]
+            observations, rewards, *_ = env.step(
+                {a: actions[j] for j, a in enumerate(env.possible_agents)})
+            assert np.allclose([rewards[a] for a in env.possible_agents],
+                               data["rewards"][e, t], atol=1e-5)
+        assert not env.agents  # the recorded length is where the environment ended
+
+
+def test_collected_arrays_have_the_documented_layout(expert_dataset):
+    a = expert_dataset.arrays
+    E, T, N = 5, 40, 2
+    assert a["observations"].shape[:3] == (E, T + 1, N)
+    assert a["actions"].shape == (E, T, N, 2) and a["rewards"].shape == (E, T, N)
+    assert np.all(np.abs(a["actions"]) <= 1)
+    terms = sum(a[key] for key in TERM_KEYS)
+    assert np.allclose(terms, a["rewards"], atol=1e-4)  # the terms sum to the reward
+    ends = a["terminations"] | a["truncations"]
+    for e in range(E):
+        L = a["lengths"][e]
+        assert ends[e, L - 1] and not ends[e, : L - 1].any()
+        assert not a["terminations"][e, L - 1] or not a["truncations"][e, L - 1]
+    meta = expert_dataset.metadata
+    assert meta["mixture"] == "expert" and len(meta["expert_sha256"]) == 64
+    assert set(meta["reference_returns"]) >= {"expert", "random"}
+    flat = expert_dataset.agent_transitions(1)
+    assert len(flat["rewards"]) == int(a["lengths"].sum())
+
+
+def test_round_trip_keeps_every_array_and_the_metadata(expert_dataset, tmp_path):
+    path = save_dataset(expert_dataset, tmp_path / "d.npz")
+    loaded = load_dataset(path)
+    assert set(loaded.arrays) == set(expert_dataset.arrays)
+    for key, value in expert_dataset.arrays.items():
+        assert np.array_equal(loaded.arrays[key], value, equal_nan=True)
+    assert loaded.metadata == expert_dataset.metadata
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_corrupted_or_truncated_files_are_refused_naming_the_file(expert_dataset, tmp_path):
+    path = save_dataset(expert_dataset, tmp_path / "d.npz")
+    blob = path.read_bytes()
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(blob[: len(blob) // 2])
+    flipped = tmp_path / "flipped.npz"
+    middle = len(blob) // 2
+    flipped.write_bytes(blob[:middle] + bytes([blob[middle] ^ 0xFF]) + blob[middle + 1:])
+    for bad in (truncated, flipped):
+        with pytest.raises(DatasetError) as err:
+            load_dataset(bad)
+        assert str(bad) in str(err.value) and "\n" not in str(err.value)
+    # Arrays rewritten consistently but without the checksum following: refused too.
+    tampered = dict(expert_dataset.arrays)
+    tampered["rewards"] = tampered["rewards"] + 1.0
+    with np.load(path) as data:
+        meta = data["metadata"]
+    forged = tmp_path / "forged.npz"
+    np.savez(forged, metadata=meta, **tampered)
+    with pytest.raises(DatasetError, match="checksum mismatch"):
+        load_dataset(forged)
+
+
+@pytest.mark.parametrize("mixture", ["noisy", "medium", "random", "replay", "medium-expert"])
+def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
+    dataset = collect(expert_run, episodes=4, mixture=mixture, seed=0)
+    loaded = load_dataset(save_dataset(dataset, tmp_path / f"{mixture}.npz"))
+    assert loaded.n_episodes == 4
+    assert [p["source"] for p in loaded.metadata["parts"]] == [s for s, _ in MIXTURES[mixture]]
+    if mixture == "replay":  # rewards from the buffer, reward terms unknown
+        assert np.isnan(loaded.arrays[TERM_KEYS[0]]).all()
+        assert np.all(loaded.arrays["episode_seeds"] == -1)
+    if mixture == "medium":
+        assert loaded.metadata["parts"][0]["checkpoint"] == "step_0000000160"
+
+
+def test_minari_export_loads_with_minari(expert_dataset, tmp_path, monkeypatch):
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    ids = export_minari(expert_dataset, "node-repair/test-expert")
+    assert ids == ["node-repair/test-expert-agent0-v0", "node-repair/test-expert-agent1-v0"]
+    loaded = minari.load_dataset(ids[1])
+    assert loaded.total_episodes == 5
+    episode = next(iter(loaded.iterate_episodes()))
+    L = int(expert_dataset.arrays["lengths"][0])
+    assert np.allclose(episode.observations, expert_dataset.arrays["observations"][0, :L + 1, 1])
+    assert np.allclose(episode.actions, expert_dataset.arrays["actions"][0, :L, 1])
+
+
+def test_cli_collect_bad_input_is_one_line_exit_2(expert_run, tmp_path):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "rl", "collect", *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=120)
+
+    unknown = run("--expert", str(expert_run), "--episodes", "2", "--mixture", "superb",
+                  "--out", str(tmp_path / "x.npz"))
+    assert unknown.returncode == 2 and "mixture 'superb'" in unknown.stderr
+    nothing = run("--expert", str(tmp_path), "--episodes", "2", "--out", str(tmp_path / "y.npz"))
+    assert nothing.returncode == 2 and "no trained expert" in nothing.stderr
+    assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()

@@ -1,0 +1,125 @@
+"""MAISAC: smoke training, checkpoint/resume equivalence, and a real SIGKILL resumed."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rl.config import ExpertConfig, SACConfig, load_expert_config
+from rl.maisac import MAISACTrainer, load_models
+from study.config import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_SCENARIO = {"max_steps": 40, "n_nodes": 8}
+
+
+def tiny_config(steps: int = 320, checkpoint_every: int = 160) -> ExpertConfig:
+    return ExpertConfig(scenario="calm", overrides=TINY_SCENARIO, steps=steps, seed=3,
+                        n_worlds=4, checkpoint_every=checkpoint_every, eval_episodes=2,
+                        sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
+                                      hidden=(32, 32)))
+
+
+def read_curve(folder: Path) -> list[dict[str, str]]:
+    with (folder / "curve.csv").open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def actor_parameters(models) -> list[torch.Tensor]:
+    return [p.detach().clone() for m in models for p in m.policy.parameters()]
+
+
+def test_smoke_training_writes_expert_curve_tensorboard_and_evaluation(tmp_path):
+    expert = MAISACTrainer(tiny_config(), tmp_path).train(progress=False)
+    assert sorted(p.name for p in expert.glob("agent*.zip")) == ["agent0.zip", "agent1.zip"]
+    info = json.loads((expert / "expert.json").read_text())
+    assert info["steps"] == 320 and len(info["sha256"]) == 64
+    curve = read_curve(tmp_path)
+    # 4 worlds of 40 steps: 4 episodes end every 160 transitions.
+    assert [int(r["env_steps"]) for r in curve] == [160] * 4 + [320] * 4
+    assert [int(r["episode"]) for r in curve] == list(range(8))
+    assert all(0 <= float(r["repair_rate"]) <= 1 for r in curve)
+    assert list((tmp_path / "tensorboard" / "agent0").glob("events.out.tfevents.*"))
+    evaluation = json.loads((tmp_path / "evaluation.json").read_text())
+    assert len(evaluation["episodes"]) == 2 and "net_profit" in evaluation["mean"]
+    # Learning happened: the actors moved away from their initialisation.
+    fresh = MAISACTrainer(tiny_config(), tmp_path / "fresh")
+    moved = [not torch.equal(a, b) for a, b in zip(actor_parameters(load_models(expert)),
+                                                    actor_parameters(fresh.models), strict=True)]
+    assert any(moved)
+
+
+def test_resume_from_a_checkpoint_equals_an_uninterrupted_run(tmp_path):
+    straight = MAISACTrainer(tiny_config(), tmp_path / "straight")
+    straight.train(progress=False)
+    first_half = MAISACTrainer(tiny_config(steps=160), tmp_path / "resumed")
+    first_half.train(progress=False)
+    resumed = MAISACTrainer.resume(tmp_path / "resumed", steps=320)
+    assert resumed.steps_done == 160
+    resumed.train(progress=False)
+    assert read_curve(tmp_path / "resumed") == read_curve(tmp_path / "straight")
+    for a, b in zip(actor_parameters(resumed.models), actor_parameters(straight.models),
+                    strict=True):
+        assert torch.equal(a, b)
+    assert np.array_equal(resumed.observations, straight.observations)
+
+
+def test_sigkill_then_resume_continues_the_curve_without_gap_or_repeat(tmp_path):
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "rl", "train-expert", "--scenario", "calm",
+            "--set", "max_steps=40", "--set", "n_nodes=8", "--seed", "3", "--worlds", "4",
+            "--checkpoint-every", "160", "--eval-episodes", "2", "--learning-starts", "80",
+            "--batch-size", "32", "--buffer-size", "2000", "--hidden", "32,32",
+            "--out", str(out), "--quiet"]
+    process = subprocess.Popen([*args, "--steps", "100000"], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    latest = out / "checkpoints" / "latest"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        if latest.exists() and latest.read_text().strip() >= "step_0000000480":
+            break
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.05)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL
+    done = subprocess.run([*args, "--steps", "800", "--resume"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    curve = read_curve(out)
+    assert [int(r["episode"]) for r in curve] == list(range(20))  # 800 / 40 episodes
+    steps = [int(r["env_steps"]) for r in curve]
+    assert steps == sorted(steps) and steps[-1] == 800
+    reference = MAISACTrainer(tiny_config(steps=800), tmp_path / "reference")
+    reference.train(progress=False)
+    assert curve == read_curve(tmp_path / "reference")
+
+
+def test_bad_expert_config_is_one_line():
+    with pytest.raises(ConfigError, match=r"sac\.batch_size = 0") as err:
+        load_expert_config(sac={"batch_size": 0})
+    assert "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match=r"unknown key 'sac\.gama'"):
+        load_expert_config(sac={"gama": 0.9})
+
+
+def test_cli_refuses_to_overwrite_a_run_and_to_resume_nothing(tmp_path):
+    def run(*extra):
+        return subprocess.run([sys.executable, "-m", "rl", "train-expert", "--out",
+                               str(tmp_path / "x"), *extra], cwd=ROOT, capture_output=True,
+                              text=True, timeout=120)
+
+    missing = run("--resume")
+    assert missing.returncode == 2 and "no run to resume" in missing.stderr
+    bad = run("--steps", "0")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "steps = 0" in bad.stderr
