@@ -26,10 +26,12 @@ most recent complete episodes), ``medium-expert`` (half each).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -347,7 +349,8 @@ def load_dataset(path: Path) -> Dataset:
     if not path.exists():
         raise DatasetError(f"{path}: no such dataset file")
     try:
-        with np.load(path, allow_pickle=False) as data:
+        # Our own handle: np.load leaks its file when the archive is broken.
+        with path.open("rb") as handle, np.load(handle, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
     except (zipfile.BadZipFile, ValueError, EOFError, OSError, KeyError) as err:
         raise DatasetError(f"{path}: not a readable dataset (truncated or corrupted?): "
@@ -419,17 +422,30 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
                 infos={},
             ))
         dataset_id = f"{prefix}-agent{j}-v0"
-        eval_env = gym.spec("NodeRepair-v0")
-        eval_env = eval_env.__class__(**{**eval_env.__dict__, "kwargs": {
+        eval_env = dataclasses.replace(gym.spec("NodeRepair-v0"), kwargs={
             "scenario": dataset.metadata["scenario_name"], "agent": j,
-            **dataset.metadata["scenario_overrides"]}})
-        minari.create_dataset_from_buffers(
-            dataset_id=dataset_id, buffer=episodes, eval_env=eval_env,
-            algorithm_name=f"MAISAC ({dataset.metadata['mixture']} mixture), agent {j}",
-            observation_space=obs_space, action_space=act_space,
-            description=f"Node-repair agent {j} of a {dataset.n_agents}-AUV dataset; the "
-                        f"other AUVs' data is in the sibling datasets.",
-            data_format="arrow",
-        )
+            **dataset.metadata["scenario_overrides"]})
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="`author_email` is set to None")
+            minari.create_dataset_from_buffers(
+                dataset_id=dataset_id, buffer=episodes, env=eval_env, eval_env=eval_env,
+                algorithm_name=f"MAISAC ({dataset.metadata['mixture']} mixture), agent {j}",
+                author="auv-node-repair", code_permalink=_code_version(),
+                observation_space=obs_space, action_space=act_space,
+                description=f"Agent {j} of a {dataset.n_agents}-AUV node-repair dataset "
+                            "(rl.dataset), collected in the multi-agent world; the other "
+                            "AUVs' data is in the sibling datasets. The environment is the "
+                            "single-agent view NodeRepair-v0 (the other AUVs scripted).",
+                data_format="arrow",
+            )
         ids.append(dataset_id)
     return ids
+
+
+def _code_version() -> str:
+    from importlib import metadata
+
+    try:
+        return f"auv-node-repair {metadata.version('auv-node-repair')}"
+    except metadata.PackageNotFoundError:
+        return "auv-node-repair (not installed)"

@@ -92,6 +92,7 @@ def test_sigkill_then_resume_continues_the_curve_without_gap_or_repeat(tmp_path)
         time.sleep(0.05)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
+    process.stderr.close()
     assert process.returncode == -signal.SIGKILL
     done = subprocess.run([*args, "--steps", "800", "--resume"], cwd=ROOT, capture_output=True,
                           text=True, timeout=300)
