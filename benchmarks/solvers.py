@@ -3,7 +3,7 @@
 1. Assignment time per method as N (AUVs) and M (nodes) grow, on random profit matrices with
    a random feasibility mask; target: exact assignment of 20 × 500 under 10 ms (the fastest
    exact method), and every exact method at scipy's optimum.
-2. Team orienteering on the 18 Chao et al. instances of ``../shared/benchmarks/top``: our solver
+2. Team orienteering on the 18 Chao et al. instances (``benchmarks/instances/top``): ours
    and plain OR-Tools routing (guided local search) with the same time limit, measured in the
    same run; score ratio to the best-known score, time, feasibility (real Euclidean lengths).
    Target: ≥ 99.5% of the summed best-known score, no infeasible route, ≤ 10 s per instance.
@@ -26,7 +26,7 @@ from solvers.planner import PlanSettings, plan_world, planning_model, solve_plan
 from study.config import load_scenario
 from study.core import NodeRepairCore
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "benchmarks"
+SHARED = Path(__file__).resolve().parent / "instances"
 
 
 def _median_ms(work, repeats: int) -> float:

@@ -34,7 +34,7 @@ from study.evaluate import evaluate
 from study.policies import GreedyController
 from tests.worlds import placed_core, still_water
 
-TOP_DIR = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "top"
+TOP_DIR = Path(__file__).resolve().parents[1] / "benchmarks" / "instances" / "top"
 
 
 def euclidean_problem(points: np.ndarray, scores: np.ndarray, n_routes: int,
