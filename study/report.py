@@ -37,7 +37,8 @@ SEED_TABLE_I = (
     ("GAIL", -1276.52, 0.39, 167.81, 5.7),
 )
 
-PACKAGES = ("numpy", "numba", "scipy", "gymnasium", "pettingzoo", "pydantic")
+PACKAGES = ("numpy", "numba", "scipy", "gymnasium", "pettingzoo", "pydantic", "ortools", "cvxpy",
+            "highspy")
 
 
 def mean_and_ci(values: list[float], level: float = 0.95) -> tuple[float, float, float]:
