@@ -72,9 +72,11 @@ def _git_commit() -> str:
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
             cwd=Path(__file__).parent,
         )
+        # Changes to the code count; the reports being written right now do not.
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, timeout=5, cwd=Path(__file__).parent,
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":/",
+             ":(exclude,top)reports"], capture_output=True, text=True, timeout=5,
+            cwd=Path(__file__).parent,
         )
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
@@ -112,6 +114,15 @@ def write_report(out_dir: Path, study_config) -> Path:
         "energy is the team's total; collisions count pair events; net profit is Eq. 10.",
         "",
     ]
+    methods_seen = {row["method"] for row in rows}
+    if "OR-Tools plan" in methods_seen or "bound" in methods_seen:
+        lines += [
+            "\"OR-Tools plan\" is the clairvoyant full-horizon plan (Eq. 11) executed in the "
+            "simulator; \"bound\" is the LP-relaxation upper bound on the net profit of the "
+            "planning model at reset (straight legs, no failures, no collisions), so it bounds "
+            "the plan, not the simulator: see docs/model.md.",
+            "",
+        ]
     header = "| Method | " + " | ".join(COLUMN_TITLES[m] for m in METRIC_NAMES) + " |"
     rule = "|---" * (len(METRIC_NAMES) + 1) + "|"
     for scenario, methods in grouped.items():
