@@ -1,0 +1,185 @@
+"""MAICQL: conservative Q-learning for each AUV, trained from the dataset alone (Eqs. 20-24).
+
+Decentralised training: agent j learns from its own observations, actions and rewards only.
+All agents' networks are batched (``rl.networks``): a batch is a dict of tensors shaped
+[N, B, ·], and the loss is the *sum* of the agents' mean losses, so agent j's gradient is the
+gradient of its own loss whatever N is; Adam is element-wise, so one Adam over the stacked
+weights equals N Adams. Every random draw of agent j (policy noise, uniform actions) comes from
+agent j's own generator. Hence N batched agents equal N single-agent learners with the same
+seeds and batches (tested).
+
+The update, next to the paper (its α in Eqs. 20-21 is the conservative weight, read as CQL's
+α; the entropy temperature is a separate, learned α_ent, as in CQL and SAC):
+
+    y      = r + γ (1 − d) (min_k Q̄_k(s', a') − α_ent log π(a'|s')),   a' ~ π(·|s')
+    L_Q_k  = α_cql (logsumexp_a Q_k(s, a) − Q_k(s, a_D))  +  ½ (Q_k(s, a_D) − y)²     (20, 21)
+    Q̄_k   ← τ Q_k + (1 − τ) Q̄_k                                                    (22, 23)
+    L_π    = α_ent log π(a|s) − min_k Q_k(s, a),   a ~ π(·|s)                         (24)
+    L_α    = −log α_ent · (log π(a|s) + target entropy)
+
+logsumexp over actions is estimated by importance sampling (CQL(H)): K uniform actions with
+density 2^−|A| and K policy actions at s and at s', each weighted by its own density.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from rl.networks import TanhGaussianActor, TwinCritic, agent_generators
+
+
+@dataclass(frozen=True)
+class MAICQLConfig:
+    """Defaults: the CQL reference settings of the domain notes §5 (CORL / d3rlpy)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    gamma: float = 0.99
+    tau: float = 0.005
+    critic_lr: float = 3e-4
+    actor_lr: float = 1e-4
+    alpha_lr: float = 3e-4
+    cql_weight: float = 5.0  # α of Eqs. 20-21, fixed (the Lagrange variant is future work)
+    n_action_samples: int = 10
+    initial_alpha: float = 1.0
+
+
+class MAICQL:
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
+                 config: MAICQLConfig | None = None) -> None:
+        if len(seeds) != n_agents:
+            raise ValueError(f"need one seed per agent: {n_agents} agents, {len(seeds)} seeds")
+        self.config = config = config or MAICQLConfig()
+        self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
+        init = agent_generators(seeds)
+        self.actor = TanhGaussianActor(n_agents, obs_dim, act_dim, config.hidden, init)
+        self.critic = TwinCritic(n_agents, obs_dim, act_dim, config.hidden, init)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.full((n_agents, 1), math.log(config.initial_alpha),
+                                    requires_grad=True)
+        self.target_entropy = -float(act_dim)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
+        self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
+        # Each agent's own stream for the noise of its samples (after initialisation).
+        self.generators = init
+
+    # ---------------------------------------------------------------------------- sampling
+
+    def _normal(self, *shape: int) -> torch.Tensor:
+        """Standard-normal draws [N, *shape], agent j's from agent j's generator."""
+        return torch.stack([torch.randn(*shape, generator=g) for g in self.generators])
+
+    def _uniform(self, *shape: int) -> torch.Tensor:
+        return torch.stack([torch.rand(*shape, generator=g) * 2 - 1 for g in self.generators])
+
+    def _sample_repeated(self, obs: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """K policy samples per state: actions [N, B·K, A], log π [N, B·K]."""
+        repeated = obs.repeat_interleave(k, dim=1)
+        return self.actor.sample(repeated, self._normal(repeated.shape[1], self.act_dim))
+
+    # ---------------------------------------------------------------------------- update
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One gradient step of every agent. ``batch``: observations, actions, rewards,
+        next_observations, terminals — each [N, B, ·] (rewards and terminals [N, B])."""
+        cfg = self.config
+        obs, act = batch["observations"], batch["actions"]
+        reward, done, next_obs = batch["rewards"], batch["terminals"], batch["next_observations"]
+        n, b = obs.shape[:2]
+        k = cfg.n_action_samples
+        alpha = self.log_alpha.exp().detach()  # [N, 1]
+
+        # Bellman target y (no gradient).
+        with torch.no_grad():
+            next_act, next_logp = self.actor.sample(next_obs, self._normal(b, self.act_dim))
+            target_q = torch.min(*self.critic_target(next_obs, next_act))
+            y = reward + cfg.gamma * (1.0 - done) * (target_q - alpha * next_logp)
+
+        # Eqs. 20-21: Bellman error plus the conservative gap, for both critics.
+        q1, q2 = self.critic(obs, act)
+        bellman = 0.5 * ((q1 - y) ** 2).mean(dim=1) + 0.5 * ((q2 - y) ** 2).mean(dim=1)
+        obs_k = obs.repeat_interleave(k, dim=1)
+        uniform = self._uniform(b * k, self.act_dim)
+        uniform_logp = self.act_dim * math.log(0.5)
+        with torch.no_grad():
+            pi_act, pi_logp = self._sample_repeated(obs, k)
+            next_pi_act, next_pi_logp = self._sample_repeated(next_obs, k)
+        candidates: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
+        for actions, log_density in ((uniform, uniform_logp), (pi_act, pi_logp),
+                                     (next_pi_act, next_pi_logp)):
+            for critic_index, q in enumerate(self.critic(obs_k, actions)):
+                candidates[critic_index].append((q - log_density).view(n, b, k))
+        gaps = [(torch.logsumexp(torch.cat(c, dim=2), dim=2) - q_data).mean(dim=1)
+                for c, q_data in zip(candidates, (q1, q2), strict=True)]
+        conservative = cfg.cql_weight * (gaps[0] + gaps[1])
+        critic_loss = (bellman + conservative).sum()  # per-agent means, summed over agents
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        # Eq. 24: the policy, against the minimum of the twin critics.
+        new_act, logp = self.actor.sample(obs, self._normal(b, self.act_dim))
+        q_new = torch.min(*self.critic(obs, new_act))
+        actor_loss = (alpha * logp - q_new).mean(dim=1).sum()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+
+        # The entropy temperature, towards the target entropy −|A|.
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean(dim=1).sum()
+        self.alpha_optimizer.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_optimizer.step()
+
+        # Eqs. 22-23: soft target update.
+        with torch.no_grad():
+            for target, online in zip(self.critic_target.parameters(), self.critic.parameters(),
+                                      strict=True):
+                target.lerp_(online, cfg.tau)
+
+        return {
+            "critic_loss": critic_loss.item() / n,
+            "bellman_loss": bellman.mean().item(),
+            "conservative_gap": ((gaps[0] + gaps[1]) / 2).mean().item(),
+            "actor_loss": actor_loss.item() / n,
+            "alpha": alpha.mean().item(),
+            "q_data": q1.mean().item(),
+        }
+
+    # ---------------------------------------------------------------------------- policy
+
+    @torch.no_grad()
+    def act(self, observations: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions [N, B, A] for observations [N, B, D]."""
+        return self.actor.deterministic(observations)
+
+    # ---------------------------------------------------------------------------- state
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha,
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "alpha_optimizer": self.alpha_optimizer.state_dict(),
+            "generators": [g.get_state() for g in self.generators],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        # A private copy: torch's optimisers would otherwise keep the caller's moment tensors.
+        state = copy.deepcopy(state)
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        for generator, saved in zip(self.generators, state["generators"], strict=True):
+            generator.set_state(saved)

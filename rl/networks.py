@@ -1,0 +1,100 @@
+"""Networks for N independent agents, batched: one matmul per layer for all agents at once.
+
+Every weight is stacked as [N, in, out] and every activation as [N, batch, features], so a layer
+is one ``torch.baddbmm``. Agents share no parameter and no gradient: agent j's slice of every
+tensor depends only on agent j's inputs. Each agent's slice is initialised from its own seed
+(as ``nn.Linear`` would: U(−1/√in, 1/√in)), so a batch of N agents equals N single-agent
+networks built from the same seeds.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual clamp of SAC/CQL actors
+
+
+def agent_generators(seeds: Sequence[int]) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(int(seed)) for seed in seeds]
+
+
+class BatchedLinear(nn.Module):
+    def __init__(self, n_agents: int, in_features: int, out_features: int,
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        weight = torch.empty(n_agents, in_features, out_features)
+        bias = torch.empty(n_agents, 1, out_features)
+        for j, generator in enumerate(generators):
+            weight[j].uniform_(-bound, bound, generator=generator)
+            bias[j].uniform_(-bound, bound, generator=generator)
+        self.weight = nn.Parameter(weight)
+        self.bias = nn.Parameter(bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # [N, B, in] → [N, B, out]
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class BatchedMLP(nn.Module):
+    def __init__(self, n_agents: int, sizes: Sequence[int],
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(
+            BatchedLinear(n_agents, a, b, generators) for a, b in itertools.pairwise(sizes))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x
+
+
+class TwinCritic(nn.Module):
+    """Q_1j(s, a) and Q_2j(s, a) for every agent j: [N, B, D], [N, B, A] → two [N, B]."""
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.q1 = BatchedMLP(n_agents, sizes, generators)
+        self.q2 = BatchedMLP(n_agents, sizes, generators)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.cat([obs, act], dim=-1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+
+class TanhGaussianActor(nn.Module):
+    """π_θ^j(a|s): a = tanh(μ + σ·ε), ε ~ N(0, I), with the log-density of the squashed sample."""
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        self.trunk = BatchedMLP(n_agents, [obs_dim, *hidden], generators)
+        self.mean = BatchedLinear(n_agents, hidden[-1], act_dim, generators)
+        self.log_std = BatchedLinear(n_agents, hidden[-1], act_dim, generators)
+        self.act_dim = act_dim
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = torch.relu(self.trunk(obs))
+        log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean(h), log_std
+
+    def sample(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions [N, B, A] and log π(a|s) [N, B] for the given standard-normal ``noise``."""
+        mean, log_std = self.distribution(obs)
+        pre_tanh = mean + log_std.exp() * noise
+        action = torch.tanh(pre_tanh)
+        # log N(u; μ, σ) − Σ log(1 − tanh²u), the latter in its stable softplus form.
+        gaussian = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        squash = (2 * (math.log(2) - pre_tanh - nn.functional.softplus(-2 * pre_tanh))).sum(-1)
+        return action, gaussian - squash
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.distribution(obs)[0])

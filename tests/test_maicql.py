@@ -1,0 +1,97 @@
+"""MAICQL: N batched agents equal N single-agent learners; the update moves the right way."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from rl.maicql import MAICQL, MAICQLConfig
+from rl.networks import TanhGaussianActor, agent_generators
+
+CONFIG = MAICQLConfig(hidden=(16, 16), n_action_samples=3)
+OBS, ACT, BATCH = 5, 2, 12
+
+
+def random_batch(n_agents: int, seed: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "observations": torch.randn(n_agents, BATCH, OBS, generator=g),
+        "actions": torch.rand(n_agents, BATCH, ACT, generator=g) * 2 - 1,
+        "rewards": torch.randn(n_agents, BATCH, generator=g),
+        "next_observations": torch.randn(n_agents, BATCH, OBS, generator=g),
+        "terminals": (torch.rand(n_agents, BATCH, generator=g) < 0.1).float(),
+    }
+
+
+def test_batched_agents_equal_separately_trained_single_agents():
+    seeds = [11, 22, 33]
+    batched = MAICQL(3, OBS, ACT, seeds, CONFIG)
+    singles = [MAICQL(1, OBS, ACT, [seed], CONFIG) for seed in seeds]
+    for step in range(5):
+        batch = random_batch(3, step)
+        batched.update(batch)
+        for j, single in enumerate(singles):
+            single.update({key: value[j:j + 1] for key, value in batch.items()})
+    for j, single in enumerate(singles):
+        for mine, theirs in zip(batched.actor.parameters(), single.actor.parameters(),
+                                strict=True):
+            assert torch.allclose(mine[j], theirs[0], atol=1e-5)
+        for mine, theirs in zip(batched.critic_target.parameters(),
+                                single.critic_target.parameters(), strict=True):
+            assert torch.allclose(mine[j], theirs[0], atol=1e-5)
+        assert torch.allclose(batched.log_alpha[j], single.log_alpha[0], atol=1e-6)
+
+
+def test_an_agents_gradient_does_not_depend_on_the_others():
+    model = MAICQL(2, OBS, ACT, [1, 2], CONFIG)
+    batch = random_batch(2, 0)
+    before = [p.detach().clone() for p in model.critic.parameters()]
+    poisoned = {k: v.clone() for k, v in batch.items()}
+    poisoned["observations"][1] = -poisoned["observations"][1]  # only agent 1's data changes
+    other = MAICQL(2, OBS, ACT, [1, 2], CONFIG)
+    model.update(batch)
+    other.update(poisoned)
+    differs = []
+    for a, b, start in zip(model.critic.parameters(), other.critic.parameters(), before,
+                           strict=True):
+        assert torch.allclose(a[0], b[0], atol=1e-6)  # agent 0 unaffected
+        assert not torch.equal(a[1], start[1])  # agent 1 learned
+        differs.append(not torch.allclose(a[1], b[1]))
+    assert any(differs)  # ... from its own data
+
+
+def test_conservative_penalty_pushes_unseen_actions_below_dataset_actions():
+    torch.manual_seed(0)
+    model = MAICQL(1, OBS, ACT, [0], MAICQLConfig(hidden=(32, 32), cql_weight=5.0))
+    batch = random_batch(1, 0)
+    batch["actions"] = torch.full_like(batch["actions"], 0.5)  # the dataset's only action
+    batch["rewards"] = torch.zeros_like(batch["rewards"])
+    for _ in range(200):
+        model.update(batch)
+    q_data = torch.min(*model.critic(batch["observations"], batch["actions"]))
+    q_far = torch.min(*model.critic(batch["observations"], -batch["actions"]))
+    assert (q_data - q_far).mean() > 0.5
+
+
+def test_tanh_gaussian_log_density_matches_the_change_of_variables():
+    actor = TanhGaussianActor(1, OBS, ACT, (8,), agent_generators([0]))
+    obs = torch.randn(1, 4, OBS)
+    noise = torch.randn(1, 4, ACT)
+    action, logp = actor.sample(obs, noise)
+    mean, log_std = actor.distribution(obs)
+    u = mean + log_std.exp() * noise
+    normal = torch.distributions.Normal(mean, log_std.exp())
+    expected = (normal.log_prob(u) - torch.log(1 - torch.tanh(u) ** 2)).sum(-1)
+    assert torch.allclose(logp, expected, atol=1e-4)
+    assert torch.all(action.abs() < 1)
+
+
+def test_state_dict_round_trip_continues_identically():
+    a = MAICQL(2, OBS, ACT, [5, 6], CONFIG)
+    a.update(random_batch(2, 0))
+    b = MAICQL(2, OBS, ACT, [7, 8], CONFIG)
+    b.load_state_dict(a.state_dict())
+    stats_a = a.update(random_batch(2, 1))
+    stats_b = b.update(random_batch(2, 1))
+    assert all(math.isclose(stats_a[k], stats_b[k], rel_tol=1e-6) for k in stats_a)
