@@ -1,7 +1,9 @@
-"""``python -m rl {train-expert,collect}``: the MAISAC expert and its offline dataset.
+"""``python -m rl {train-expert,collect,train-offline}``: the expert, its data, the learners.
 
     python -m rl train-expert --scenario turbulent --steps N --seed S --out DIR [--resume]
     python -m rl collect --expert DIR --episodes E --mixture expert --out FILE [--minari-id ID]
+    python -m rl train-offline --algo maicql|bc (--dataset FILE [--scenario S] |
+        --minari-dataset ID [--eval-env ENV]) --steps N --seed S --out DIR [--resume]
 
 Bad input (a config value, a missing expert, a broken dataset) prints one line ``error: ...``
 and exits with status 2.
@@ -67,6 +69,57 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_offline(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from rl.offline import ALGOS, OfflineConfig, OfflineDataError, build
+
+    out = Path(args.out)
+    if args.resume:
+        saved = out / "config.json"
+        if not saved.exists():
+            raise ConfigError(f"{out}: no run to resume (no config.json)")
+        data = json.loads(saved.read_text(encoding="utf-8"))
+        source = data.pop("source")
+        config = OfflineConfig(**{**data, "hidden": tuple(data["hidden"]), "source": {}})
+        if args.steps is not None:
+            config = OfflineConfig(**{**asdict(config), "steps": args.steps})
+        where = {"dataset": source.get("dataset"), "minari_dataset": source.get("minari_dataset"),
+                 "eval_env": source.get("eval_env"), "scenario": source.get("scenario")}
+    else:
+        if args.algo not in ALGOS:
+            raise ConfigError(f"--algo '{args.algo}' is not one of {', '.join(ALGOS)}")
+        if args.precision not in ("fp32", "bf16"):
+            raise ConfigError(f"--precision must be fp32 or bf16, got '{args.precision}'")
+        for name in ("steps", "batch_size", "n_action_samples", "eval_episodes",
+                     "checkpoint_every"):
+            value = getattr(args, name)
+            if value is not None and value < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        if args.eval_every is not None and args.eval_every < 0:
+            raise ConfigError(f"--eval-every must be >= 0, got {args.eval_every}")
+        if (out / "checkpoint.pt").exists():
+            raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+        fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
+                  "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
+                  "n_action_samples": args.n_action_samples, "precision": args.precision,
+                  "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+                  "checkpoint_every": args.checkpoint_every}
+        config = OfflineConfig(**{k: v for k, v in fields.items() if v is not None})
+        where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
+                 "eval_env": args.eval_env, "scenario": args.scenario}
+    try:
+        trainer = build(config, out, **where)
+    except OfflineDataError as err:
+        raise ConfigError(str(err)) from None
+    if args.resume:
+        trainer.load_checkpoint()
+    metrics = trainer.train(progress=not args.quiet)
+    print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
+                      "out": str(out)}, indent=2))
+    return 0
+
+
 def _hidden(text: str | None) -> tuple[int, ...] | None:
     if text is None:
         return None
@@ -105,10 +158,33 @@ def main(argv: list[str] | None = None) -> int:
     coll.add_argument("--out", required=True, help="dataset file (.npz)")
     coll.add_argument("--minari-id", default=None,
                       help="also write Minari datasets ID-agent{j}-v0 under MINARI_DATASETS_PATH")
+    off = sub.add_parser("train-offline", help="train MAICQL or BC from a dataset")
+    off.add_argument("--algo", default="maicql", help="maicql or bc")
+    off.add_argument("--dataset", default=None, help="a project dataset file (rl collect)")
+    off.add_argument("--scenario", default=None,
+                     help="evaluation scenario for --dataset (default: the dataset's own)")
+    off.add_argument("--minari-dataset", default=None, help="a Minari dataset id (Box spaces)")
+    off.add_argument("--eval-env", default=None,
+                     help="Gymnasium id to evaluate in (default: the Minari dataset's own)")
+    off.add_argument("--steps", type=int, default=None, help="gradient steps (default 20000)")
+    off.add_argument("--seed", type=int, default=None)
+    off.add_argument("--out", required=True)
+    off.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    off.add_argument("--hidden", default=None, help="hidden sizes (default 256,256)")
+    off.add_argument("--batch-size", type=int, default=None, help="default 256")
+    off.add_argument("--n-action-samples", type=int, default=None, help="CQL samples (10)")
+    off.add_argument("--precision", default="fp32", help="fp32 or bf16 (CPU autocast)")
+    off.add_argument("--eval-every", type=int, default=None,
+                     help="gradient steps between evaluations (0, the default: only at the end)")
+    off.add_argument("--eval-episodes", type=int, default=None, help="default 10")
+    off.add_argument("--checkpoint-every", type=int, default=None, help="default 5000")
+    off.add_argument("--quiet", action="store_true", help="no progress line")
     args = parser.parse_args(argv)
     try:
         if args.command == "train-expert":
             return _train_expert(args)
+        if args.command == "train-offline":
+            return _train_offline(args)
         return _collect(args)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)

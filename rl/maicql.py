@@ -46,6 +46,7 @@ class MAICQLConfig:
     cql_weight: float = 5.0  # α of Eqs. 20-21, fixed (the Lagrange variant is future work)
     n_action_samples: int = 10
     initial_alpha: float = 1.0
+    precision: str = "fp32"  # or "bf16": matmuls under CPU autocast, optimiser state in fp32
 
 
 class MAICQL:
@@ -93,27 +94,35 @@ class MAICQL:
         n, b = obs.shape[:2]
         k = cfg.n_action_samples
         alpha = self.log_alpha.exp().detach()  # [N, 1]
+        bf16 = cfg.precision == "bf16"
+
+        def autocast() -> torch.autocast:
+            return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
 
         # Bellman target y (no gradient).
-        with torch.no_grad():
+        with torch.no_grad(), autocast():
             next_act, next_logp = self.actor.sample(next_obs, self._normal(b, self.act_dim))
             target_q = torch.min(*self.critic_target(next_obs, next_act))
             y = reward + cfg.gamma * (1.0 - done) * (target_q - alpha * next_logp)
 
         # Eqs. 20-21: Bellman error plus the conservative gap, for both critics.
-        q1, q2 = self.critic(obs, act)
+        with autocast():
+            q1, q2 = self.critic(obs, act)
+        q1, q2, y = q1.float(), q2.float(), y.float()
         bellman = 0.5 * ((q1 - y) ** 2).mean(dim=1) + 0.5 * ((q2 - y) ** 2).mean(dim=1)
         obs_k = obs.repeat_interleave(k, dim=1)
         uniform = self._uniform(b * k, self.act_dim)
         uniform_logp = self.act_dim * math.log(0.5)
-        with torch.no_grad():
+        with torch.no_grad(), autocast():
             pi_act, pi_logp = self._sample_repeated(obs, k)
             next_pi_act, next_pi_logp = self._sample_repeated(next_obs, k)
         candidates: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
-        for actions, log_density in ((uniform, uniform_logp), (pi_act, pi_logp),
-                                     (next_pi_act, next_pi_logp)):
-            for critic_index, q in enumerate(self.critic(obs_k, actions)):
-                candidates[critic_index].append((q - log_density).view(n, b, k))
+        for actions, log_density in ((uniform, uniform_logp), (pi_act, pi_logp.float()),
+                                     (next_pi_act, next_pi_logp.float())):
+            with autocast():
+                q_both = self.critic(obs_k, actions)
+            for critic_index, q in enumerate(q_both):
+                candidates[critic_index].append((q.float() - log_density).view(n, b, k))
         gaps = [(torch.logsumexp(torch.cat(c, dim=2), dim=2) - q_data).mean(dim=1)
                 for c, q_data in zip(candidates, (q1, q2), strict=True)]
         conservative = cfg.cql_weight * (gaps[0] + gaps[1])
@@ -123,8 +132,10 @@ class MAICQL:
         self.critic_optimizer.step()
 
         # Eq. 24: the policy, against the minimum of the twin critics.
-        new_act, logp = self.actor.sample(obs, self._normal(b, self.act_dim))
-        q_new = torch.min(*self.critic(obs, new_act))
+        with autocast():
+            new_act, logp = self.actor.sample(obs, self._normal(b, self.act_dim))
+            q_new = torch.min(*self.critic(obs, new_act))
+        logp, q_new = logp.float(), q_new.float()
         actor_loss = (alpha * logp - q_new).mean(dim=1).sum()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()

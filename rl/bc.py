@@ -1,0 +1,53 @@
+"""Behaviour cloning: each agent regresses its own dataset actions, all agents batched.
+
+    L_BC = Σ_j  mean_{(s, a) ∈ D_j} ‖tanh(μ_j(s)) − a‖²
+
+The policy is the deterministic mean of the same tanh-Gaussian actor as MAICQL's, so the two
+differ only in how they learn. Same interface as ``rl.maicql.MAICQL``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from rl.networks import TanhGaussianActor, agent_generators
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    hidden: tuple[int, ...] = (256, 256)
+    learning_rate: float = 3e-4  # CORL's BC
+
+
+class BC:
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
+                 config: BCConfig | None = None) -> None:
+        self.config = config = config or BCConfig()
+        self.n_agents = n_agents
+        self.actor = TanhGaussianActor(n_agents, obs_dim, act_dim, config.hidden,
+                                       agent_generators(seeds))
+        self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate)
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        predicted = self.actor.deterministic(batch["observations"])
+        loss = ((predicted - batch["actions"]) ** 2).sum(-1).mean(dim=1).sum()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"bc_loss": loss.item() / self.n_agents}
+
+    @torch.no_grad()
+    def act(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.actor.deterministic(observations)
+
+    def state_dict(self) -> dict:
+        return {"actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        state = copy.deepcopy(state)
+        self.actor.load_state_dict(state["actor"])
+        self.optimizer.load_state_dict(state["optimizer"])

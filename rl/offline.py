@@ -1,0 +1,375 @@
+"""Offline training: a learner (MAICQL or BC), a dataset, an evaluator, checkpoints, curves.
+
+Data sources:
+- the project's multi-agent datasets (``rl.dataset``): agent j's own transitions, all agents
+  stacked as [N, T, ·]; evaluated in the node-repair world (``study.evaluate``) with the
+  repair rate, energy, collisions and net profit of every episode;
+- any Minari dataset with Box spaces (one agent), evaluated in a Gymnasium environment whose
+  spaces must match the dataset's. Actions are mapped to [−1, 1] by the action space's bounds
+  for learning and back for acting.
+
+The trainer runs ``steps`` gradient steps; every ``eval_every`` steps (0: only at the end) it
+evaluates the deterministic policy and appends a row to ``curve.csv`` (gradient step,
+evaluation return, and for node-repair the episode metrics), also logged to TensorBoard. It
+checkpoints every ``checkpoint_every`` steps (learner, optimisers, the batch-sampling and
+per-agent generators, the curve) to a temporary file renamed into place; ``resume`` continues
+from it after a kill. At the end it evaluates over ``eval_episodes`` episodes and writes
+``metrics.json`` with ``final_return`` — the final policy's score, never the best checkpoint's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from rl.bc import BC, BCConfig
+from rl.maicql import MAICQL, MAICQLConfig
+from study.config import ScenarioConfig, load_scenario
+from study.io import write_text_atomic
+from study.progress import Progress
+
+
+class OfflineDataError(ValueError):
+    """A dataset that cannot be trained on, or that does not match its environment."""
+
+
+class Learner(Protocol):
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]: ...
+    def act(self, observations: torch.Tensor) -> torch.Tensor: ...
+    def state_dict(self) -> dict: ...
+    def load_state_dict(self, state: dict) -> None: ...
+
+
+# ------------------------------------------------------------------------------ data
+
+
+@dataclass
+class OfflineData:
+    """Transitions of N agents, [N, T, ·] tensors, actions in [−1, 1]."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    next_observations: torch.Tensor
+    terminals: torch.Tensor
+    source: str
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.observations.shape[0])
+
+    @property
+    def size(self) -> int:
+        return int(self.observations.shape[1])
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        index = torch.randint(self.size, (batch_size,), generator=generator)
+        return {"observations": self.observations[:, index], "actions": self.actions[:, index],
+                "rewards": self.rewards[:, index],
+                "next_observations": self.next_observations[:, index],
+                "terminals": self.terminals[:, index]}
+
+
+def project_data(path: Path) -> tuple[OfflineData, dict[str, Any]]:
+    """A project dataset file as per-agent transitions, plus its metadata."""
+    from rl.dataset import DatasetError, load_dataset
+
+    try:
+        dataset = load_dataset(path)
+    except DatasetError as err:
+        raise OfflineDataError(str(err)) from None
+    parts = [dataset.agent_transitions(j) for j in range(dataset.n_agents)]
+
+    def stack(key: str) -> torch.Tensor:
+        return torch.as_tensor(np.stack([p[key] for p in parts]), dtype=torch.float32)
+
+    data = OfflineData(stack("observations"), stack("actions"), stack("rewards"),
+                       stack("next_observations"), stack("terminals"), str(path))
+    return data, dataset.metadata
+
+
+def minari_data(dataset_id: str) -> tuple[OfflineData, Any]:
+    """A Minari dataset with Box spaces as one agent's transitions; also returns the dataset."""
+    import gymnasium as gym
+    import minari
+
+    try:
+        dataset = minari.load_dataset(dataset_id)
+    except Exception as err:  # minari raises several kinds for a missing or broken dataset
+        raise OfflineDataError(f"Minari dataset '{dataset_id}': cannot load: "
+                               f"{str(err).splitlines()[0] if str(err) else type(err).__name__}"
+                               ) from None
+    obs_space, act_space = dataset.observation_space, dataset.action_space
+    if not isinstance(obs_space, gym.spaces.Box) or not isinstance(act_space, gym.spaces.Box):
+        raise OfflineDataError(f"Minari dataset '{dataset_id}': needs Box observation and "
+                               f"action spaces, has {obs_space} and {act_space}")
+    obs, act, rew, nxt, term = [], [], [], [], []
+    for episode in dataset.iterate_episodes():
+        observations = np.asarray(episode.observations, dtype=np.float32)
+        obs.append(observations[:-1])
+        nxt.append(observations[1:])
+        act.append(np.asarray(episode.actions, dtype=np.float32))
+        rew.append(np.asarray(episode.rewards, dtype=np.float32))
+        term.append(np.asarray(episode.terminations, dtype=np.float32))
+    if not obs:
+        raise OfflineDataError(f"Minari dataset '{dataset_id}': holds no episodes")
+    actions = to_unit_actions(np.concatenate(act), act_space)
+
+    def tensor(parts: list[np.ndarray] | np.ndarray) -> torch.Tensor:
+        value = np.concatenate(parts) if isinstance(parts, list) else parts
+        return torch.as_tensor(value, dtype=torch.float32)[None]
+
+    return OfflineData(tensor(obs), tensor(actions), tensor(rew), tensor(nxt), tensor(term),
+                       f"minari:{dataset_id}"), dataset
+
+
+def to_unit_actions(actions: np.ndarray, space) -> np.ndarray:
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    return np.clip(2.0 * (actions - low) / (high - low) - 1.0, -1.0, 1.0)
+
+
+def from_unit_actions(actions: np.ndarray, space) -> np.ndarray:
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    return low + (np.asarray(actions, np.float64) + 1.0) * 0.5 * (high - low)
+
+
+# ------------------------------------------------------------------------------ evaluation
+
+
+class GymEvaluator:
+    """Mean return of the deterministic policy in a Gymnasium environment (one agent)."""
+
+    def __init__(self, env, env_id: str, data: OfflineData, seed: int) -> None:
+        self.env = env
+        obs_shape = self.env.observation_space.shape
+        act_shape = self.env.action_space.shape
+        if data.n_agents != 1:
+            raise OfflineDataError(f"{data.source}: {data.n_agents} agents, a Gymnasium "
+                                   "environment evaluates one")
+        if obs_shape != tuple(data.observations.shape[2:]) or act_shape != tuple(
+                data.actions.shape[2:]):
+            raise OfflineDataError(
+                f"{data.source} does not match --eval-env '{env_id}': dataset observations "
+                f"{tuple(data.observations.shape[2:])} and actions "
+                f"{tuple(data.actions.shape[2:])}, environment {obs_shape} and {act_shape}")
+        self.seed = seed
+
+    def __call__(self, learner: Learner, episodes: int) -> dict[str, float]:
+        returns = []
+        for episode in range(episodes):
+            observation, _ = self.env.reset(seed=self.seed * 100_003 + episode)
+            total, done = 0.0, False
+            while not done:
+                obs = torch.as_tensor(np.asarray(observation, np.float32))[None, None]
+                action = learner.act(obs)[0, 0].numpy()
+                observation, reward, terminated, truncated, _ = self.env.step(
+                    from_unit_actions(action, self.env.action_space).astype(np.float32))
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+        return {"return": float(np.mean(returns))}
+
+
+class NodeRepairEvaluator:
+    """The study's evaluation protocol in the node-repair world (all episodes at once)."""
+
+    def __init__(self, scenario: ScenarioConfig, data: OfflineData, seed: int) -> None:
+        from study.core import NodeRepairCore
+
+        dim = NodeRepairCore(scenario, 1).layout.size
+        if data.n_agents != scenario.n_auvs or data.observations.shape[2] != dim:
+            raise OfflineDataError(
+                f"{data.source} does not match scenario '{scenario.name}': dataset has "
+                f"{data.n_agents} agents with {data.observations.shape[2]} observations, the "
+                f"scenario {scenario.n_auvs} AUVs with {dim}")
+        self.scenario, self.seed = scenario, seed
+
+    def __call__(self, learner: Learner, episodes: int) -> dict[str, float]:
+        from study.evaluate import episode_seeds, evaluate, mean_metrics
+
+        class _Policy:
+            def act(self, observations: np.ndarray) -> np.ndarray:
+                obs = torch.as_tensor(observations, dtype=torch.float32).transpose(0, 1)
+                return learner.act(obs).transpose(0, 1).numpy().astype(np.float64)
+
+        means = mean_metrics(evaluate(self.scenario, _Policy(),
+                                      episode_seeds(self.seed + 20_000, episodes)))
+        return {"return": means.pop("cumulative_reward"), **means}
+
+
+# ------------------------------------------------------------------------------ training
+
+
+@dataclass(frozen=True)
+class OfflineConfig:
+    algo: str = "maicql"
+    steps: int = 20_000
+    seed: int = 0
+    batch_size: int = 256
+    hidden: tuple[int, ...] = (256, 256)
+    n_action_samples: int = 10
+    precision: str = "fp32"
+    eval_every: int = 0  # gradient steps between evaluations; 0: only at the end
+    eval_episodes: int = 10
+    checkpoint_every: int = 5_000
+    source: dict[str, Any] = field(default_factory=dict)  # what was trained on, for the record
+
+
+ALGOS = ("maicql", "bc")
+
+
+def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: int) -> Learner:
+    seeds = [config.seed * 1000 + j for j in range(n_agents)]
+    if config.algo == "maicql":
+        return MAICQL(n_agents, obs_dim, act_dim, seeds,
+                      MAICQLConfig(hidden=config.hidden, n_action_samples=config.n_action_samples,
+                                   precision=config.precision))
+    if config.algo == "bc":
+        return BC(n_agents, obs_dim, act_dim, seeds, BCConfig(hidden=config.hidden))
+    raise OfflineDataError(f"unknown --algo '{config.algo}' (known: {', '.join(ALGOS)})")
+
+
+class OfflineTrainer:
+    def __init__(self, config: OfflineConfig, data: OfflineData, evaluator, out_dir: Path):
+        self.config, self.data, self.evaluator = config, data, evaluator
+        self.out_dir = Path(out_dir)
+        torch.manual_seed(config.seed)
+        self.learner = make_learner(config, data.n_agents, data.observations.shape[2],
+                                    data.actions.shape[2])
+        self.batches = torch.Generator().manual_seed(config.seed + 7)
+        self.step_done = 0
+        self.curve: list[dict[str, float]] = []
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    def save_checkpoint(self) -> None:
+        state = {"learner": self.learner.state_dict(), "batches": self.batches.get_state(),
+                 "step": self.step_done, "curve": self.curve, "torch": torch.get_rng_state()}
+        fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".tmp", dir=self.out_dir)
+        os.close(fd)
+        try:
+            torch.save(state, tmp)
+            os.replace(tmp, self.checkpoint_path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def load_checkpoint(self) -> bool:
+        if not self.checkpoint_path.exists():
+            return False
+        state = torch.load(self.checkpoint_path, weights_only=False)
+        self.learner.load_state_dict(state["learner"])
+        self.batches.set_state(state["batches"])
+        torch.set_rng_state(state["torch"])
+        self.step_done, self.curve = state["step"], state["curve"]
+        return True
+
+    def _evaluate(self, episodes: int) -> dict[str, float]:
+        row = {"gradient_step": self.step_done, **self.evaluator(self.learner, episodes)}
+        self.curve.append(row)
+        return row
+
+    def train(self, progress: bool = True, writer=None) -> dict[str, Any]:
+        config = self.config
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(self.out_dir / "config.json", json.dumps(asdict(config), indent=2))
+        if writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(self.out_dir / "tensorboard"), purge_step=self.step_done)
+        stream = None if progress else open(os.devnull, "w")  # noqa: SIM115
+        try:
+            with Progress(config.steps, config.algo.upper(), unit="step", stream=stream,
+                          start_at=self.step_done) as bar:
+                while self.step_done < config.steps:
+                    stats = self.learner.update(self.data.sample(config.batch_size,
+                                                                 self.batches))
+                    self.step_done += 1
+                    bar.advance()
+                    if self.step_done % 100 == 0:
+                        for key, value in stats.items():
+                            writer.add_scalar(f"train/{key}", value, self.step_done)
+                    if config.eval_every and self.step_done % config.eval_every == 0 and (
+                            self.step_done < config.steps):
+                        row = self._evaluate(config.eval_episodes)
+                        for key, value in row.items():
+                            if key != "gradient_step":
+                                writer.add_scalar(f"eval/{key}", value, self.step_done)
+                        self._write_curve()
+                    if self.step_done % config.checkpoint_every == 0:
+                        self.save_checkpoint()
+        finally:
+            if stream is not None:
+                stream.close()
+        final = self._evaluate(config.eval_episodes)
+        for key, value in final.items():
+            if key != "gradient_step":
+                writer.add_scalar(f"eval/{key}", value, self.step_done)
+        writer.close()
+        self.save_checkpoint()
+        self._write_curve()
+        metrics = {"final_return": final["return"], "final": final,
+                   "final_gradient_step": self.step_done, "eval_episodes": config.eval_episodes,
+                   "curve": self.curve, "config": asdict(config)}
+        write_text_atomic(self.out_dir / "metrics.json", json.dumps(metrics, indent=2))
+        torch.save(self.learner.state_dict(), self.out_dir / "learner.pt")
+        return metrics
+
+    def _write_curve(self) -> None:
+        keys = list(self.curve[0]) if self.curve else ["gradient_step", "return"]
+        lines = [",".join(keys)]
+        for row in self.curve:
+            lines.append(",".join(_fmt(row.get(k, math.nan)) for k in keys))
+        write_text_atomic(self.out_dir / "curve.csv", "\n".join(lines) + "\n")
+
+
+def build(config: OfflineConfig, out_dir: Path, *, dataset: str | None = None,
+          minari_dataset: str | None = None, eval_env: str | None = None,
+          scenario: str | None = None) -> OfflineTrainer:
+    """The trainer for a project dataset (``dataset`` + optional ``scenario``) or a Minari
+    dataset (``minari_dataset`` + ``eval_env``, or the dataset's own evaluation env)."""
+    if (dataset is None) == (minari_dataset is None):
+        raise OfflineDataError("give exactly one of --dataset FILE and --minari-dataset ID")
+    if dataset is not None:
+        data, metadata = project_data(Path(dataset))
+        scenario_config = (load_scenario(scenario) if scenario is not None
+                           else load_scenario(metadata["scenario_name"],
+                                              **metadata["scenario_overrides"]))
+        evaluator = NodeRepairEvaluator(scenario_config, data, config.seed)
+        source = {"dataset": str(dataset), "scenario": scenario_config.name,
+                  "dataset_checksum": metadata.get("checksum")}
+    else:
+        import gymnasium as gym
+
+        import study.gym_env  # noqa: F401  (registers NodeRepair-v0 for exported datasets)
+
+        data, minari_dataset_obj = minari_data(minari_dataset)
+        try:
+            if eval_env is not None:
+                env, env_id = gym.make(eval_env), eval_env
+            else:  # the evaluation environment recorded in the dataset
+                env = minari_dataset_obj.recover_environment(eval_env=True)
+                env_id = env.spec.id if env.spec is not None else "(from the dataset)"
+        except Exception as err:
+            raise OfflineDataError(f"evaluation environment '{eval_env or minari_dataset}': "
+                                   f"cannot make it: {str(err).splitlines()[0]}") from None
+        evaluator = GymEvaluator(env, env_id, data, config.seed)
+        source = {"minari_dataset": minari_dataset, "eval_env": env_id}
+    config = OfflineConfig(**{**asdict(config), "source": source})
+    return OfflineTrainer(config, data, evaluator, out_dir)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.6g}"
+    return str(value)

@@ -1,0 +1,151 @@
+"""Offline training: Minari and project datasets, evaluation, curves, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from rl.config import ExpertConfig, SACConfig
+from rl.dataset import collect, save_dataset
+from rl.maisac import MAISACTrainer
+from rl.offline import OfflineConfig, build, from_unit_actions, to_unit_actions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def minari_root(tmp_path_factory) -> Path:
+    """A small Pendulum dataset of random actions, written with Minari itself."""
+    import os
+
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    root = tmp_path_factory.mktemp("minari")
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    env = gym.make("Pendulum-v1")
+    rng = np.random.default_rng(0)
+    episodes = []
+    for e in range(3):
+        observation, _ = env.reset(seed=e)
+        obs, acts, rews, terms, truncs = [observation], [], [], [], []
+        done = False
+        while not done:
+            action = rng.uniform(-2, 2, size=(1,)).astype(np.float32)
+            observation, reward, terminated, truncated, _ = env.step(action)
+            obs.append(observation)
+            acts.append(action)
+            rews.append(float(reward))
+            terms.append(terminated)
+            truncs.append(truncated)
+            done = terminated or truncated
+        episodes.append(EpisodeBuffer(id=e, observations=np.array(obs), actions=np.array(acts),
+                                      rewards=rews, terminations=terms, truncations=truncs,
+                                      infos={}))
+    minari.create_dataset_from_buffers(
+        "test/pendulum-random-v0", episodes, env="Pendulum-v1", eval_env="Pendulum-v1",
+        algorithm_name="uniform random", author="tests", author_email="tests@localhost",
+        code_permalink="tests/test_offline.py", description="random Pendulum actions",
+        data_format="arrow")
+    yield root
+    if previous is None:
+        os.environ.pop("MINARI_DATASETS_PATH")
+    else:
+        os.environ["MINARI_DATASETS_PATH"] = previous
+
+
+@pytest.fixture(scope="module")
+def project_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("expert")
+    config = ExpertConfig(scenario="calm", overrides={"max_steps": 40, "n_nodes": 8}, steps=320,
+                          seed=2, n_worlds=4, checkpoint_every=160, eval_episodes=2,
+                          sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
+                                        hidden=(32, 32)))
+    MAISACTrainer(config, out).train(progress=False)
+    return save_dataset(collect(out, episodes=4, mixture="expert"), out / "data.npz")
+
+
+def test_action_scaling_round_trips():
+    space = gym.spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 10.0], np.float32))
+    actions = np.array([[-2.0, 0.0], [0.0, 5.0], [2.0, 10.0]])
+    unit = to_unit_actions(actions, space)
+    assert np.allclose(unit, [[-1, -1], [0, 0], [1, 1]])
+    assert np.allclose(from_unit_actions(unit, space), actions)
+
+
+@pytest.mark.parametrize("algo", ["maicql", "bc"])
+def test_minari_dataset_trains_and_reports_the_final_return(minari_root, tmp_path, algo):
+    config = OfflineConfig(algo=algo, steps=30, batch_size=32, hidden=(16, 16),
+                           n_action_samples=2, eval_every=15, eval_episodes=2,
+                           checkpoint_every=15)
+    trainer = build(config, tmp_path, minari_dataset="test/pendulum-random-v0")
+    assert trainer.data.size == 3 * 200 and float(trainer.data.actions.abs().max()) <= 1
+    metrics = trainer.train(progress=False)
+    assert metrics["final_gradient_step"] == 30
+    assert [row["gradient_step"] for row in metrics["curve"]] == [15, 30]
+    assert metrics["final_return"] == metrics["curve"][-1]["return"] < 0  # Pendulum costs
+    assert json.loads((tmp_path / "metrics.json").read_text())["final_return"] == \
+        metrics["final_return"]
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+
+
+def test_project_dataset_evaluates_in_the_node_repair_world(project_dataset, tmp_path):
+    config = OfflineConfig(algo="maicql", steps=10, batch_size=32, hidden=(16, 16),
+                           n_action_samples=2, eval_episodes=2, checkpoint_every=10)
+    trainer = build(config, tmp_path, dataset=str(project_dataset))
+    assert trainer.data.n_agents == 2
+    final = trainer.train(progress=False)["final"]
+    assert {"return", "repair_rate", "energy_kj", "collisions", "net_profit"} <= set(final)
+
+
+def test_resumed_training_equals_an_uninterrupted_run(minari_root, tmp_path):
+    config = OfflineConfig(algo="maicql", steps=40, batch_size=16, hidden=(16, 16),
+                           n_action_samples=2, eval_episodes=1, checkpoint_every=20)
+    straight = build(config, tmp_path / "a", minari_dataset="test/pendulum-random-v0")
+    straight.train(progress=False)
+    half = build(OfflineConfig(**{**config.__dict__, "steps": 20}), tmp_path / "b",
+                 minari_dataset="test/pendulum-random-v0")
+    half.train(progress=False)
+    resumed = build(config, tmp_path / "b", minari_dataset="test/pendulum-random-v0")
+    assert resumed.load_checkpoint() and resumed.step_done == 20
+    resumed.train(progress=False)
+    for a, b in zip(straight.learner.actor.parameters(), resumed.learner.actor.parameters(),
+                    strict=True):
+        assert torch.equal(a, b)
+
+
+def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run([sys.executable, "-m", "rl", "train-offline", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **(env or {})})
+
+
+def test_cli_mismatched_environment_or_dataset_is_one_line_exit_2(minari_root, project_dataset,
+                                                                  tmp_path):
+    env = {"MINARI_DATASETS_PATH": str(minari_root)}
+    wrong_env = cli("--minari-dataset", "test/pendulum-random-v0", "--eval-env",
+                    "MountainCarContinuous-v0", "--steps", "5", "--out", str(tmp_path / "a"),
+                    env=env)
+    assert wrong_env.returncode == 2 and "does not match" in wrong_env.stderr
+    assert wrong_env.stderr.count("\n") == 1
+    three_auvs = tmp_path / "three.toml"
+    three_auvs.write_text("n_auvs = 3\n")  # observations of another size, one more agent
+    wrong_scenario = cli("--dataset", str(project_dataset), "--scenario", str(three_auvs),
+                         "--steps", "5", "--out", str(tmp_path / "b"))
+    assert wrong_scenario.returncode == 2 and "does not match scenario" in wrong_scenario.stderr
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(project_dataset.read_bytes()[:1000])
+    corrupted = cli("--dataset", str(broken), "--steps", "5", "--out", str(tmp_path / "c"))
+    assert corrupted.returncode == 2 and str(broken) in corrupted.stderr
+    for folder in ("a", "b", "c"):
+        assert not (tmp_path / folder / "checkpoint.pt").exists()  # nothing was trained
