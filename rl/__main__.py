@@ -4,6 +4,8 @@
     python -m rl collect --expert DIR --episodes E --mixture expert --out FILE [--minari-id ID]
     python -m rl train-offline --algo maicql|bc (--dataset FILE [--scenario S] |
         --minari-dataset ID [--eval-env ENV]) --steps N --seed S --out DIR [--resume]
+    python -m rl gym-expert --env Pendulum-v1 --steps N --episodes E --minari-id ID --out DIR
+    python -m rl train-gail --dataset FILE --scenario S --steps N --seed S --out DIR [--resume]
 
 Bad input (a config value, a missing expert, a broken dataset) prints one line ``error: ...``
 and exits with status 2.
@@ -120,6 +122,51 @@ def _train_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _gym_expert(args: argparse.Namespace) -> int:
+    from rl.gym_expert import make_gym_expert
+
+    if args.steps < 1 or args.episodes < 1:
+        raise ConfigError("--steps and --episodes must be >= 1")
+    summary = make_gym_expert(args.env, args.steps, args.episodes, args.minari_id,
+                              Path(args.out), seed=args.seed)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _train_gail(args: argparse.Namespace) -> int:
+    from rl.config import load_expert_config
+    from rl.dataset import DatasetError
+    from rl.gail import GAILConfig, GAILTrainer
+
+    out = Path(args.out)
+    try:
+        if args.resume:
+            if not (out / "gail.json").exists():
+                raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
+            trainer = GAILTrainer.resume(out, args.steps)
+        else:
+            if args.dataset is None:
+                raise ConfigError("--dataset FILE is required (the expert demonstrations)")
+            if (out / "checkpoints" / "latest").exists():
+                raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+            fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
+                      "n_worlds": args.worlds, "eval_episodes": args.eval_episodes,
+                      "checkpoint_every": args.checkpoint_every,
+                      "overrides": dict(parse_override(item) for item in args.set)}
+            config = load_expert_config("train-gail", **{k: v for k, v in fields.items()
+                                                          if v is not None})
+            trainer = GAILTrainer(config, out, GAILConfig(dataset=args.dataset))
+    except (DatasetError, ValueError) as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ConfigError(str(err)) from None
+    expert = trainer.train(progress=not args.quiet)
+    evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
+    print(json.dumps({"generator": str(expert), "evaluation_mean": evaluation["mean"]},
+                     indent=2))
+    return 0
+
+
 def _hidden(text: str | None) -> tuple[int, ...] | None:
     if text is None:
         return None
@@ -179,12 +226,35 @@ def main(argv: list[str] | None = None) -> int:
     off.add_argument("--eval-episodes", type=int, default=None, help="default 10")
     off.add_argument("--checkpoint-every", type=int, default=None, help="default 5000")
     off.add_argument("--quiet", action="store_true", help="no progress line")
+    gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
+    gx.add_argument("--env", default="Pendulum-v1")
+    gx.add_argument("--steps", type=int, default=20_000, help="SAC training steps")
+    gx.add_argument("--episodes", type=int, default=50, help="expert episodes in the dataset")
+    gx.add_argument("--minari-id", required=True, help="e.g. pendulum/sac-expert-v0")
+    gx.add_argument("--seed", type=int, default=0)
+    gx.add_argument("--out", required=True, help="folder for the expert model and summary")
+    gail = sub.add_parser("train-gail", help="GAIL: discriminators + SAC generators")
+    gail.add_argument("--dataset", default=None, help="expert dataset file (rl collect)")
+    gail.add_argument("--scenario", default=None, help="default turbulent")
+    gail.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    gail.add_argument("--steps", type=int, default=None)
+    gail.add_argument("--seed", type=int, default=None)
+    gail.add_argument("--worlds", type=int, default=None)
+    gail.add_argument("--eval-episodes", type=int, default=None)
+    gail.add_argument("--checkpoint-every", type=int, default=None)
+    gail.add_argument("--out", required=True)
+    gail.add_argument("--resume", action="store_true")
+    gail.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     try:
         if args.command == "train-expert":
             return _train_expert(args)
         if args.command == "train-offline":
             return _train_offline(args)
+        if args.command == "gym-expert":
+            return _gym_expert(args)
+        if args.command == "train-gail":
+            return _train_gail(args)
         return _collect(args)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)

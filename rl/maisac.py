@@ -141,6 +141,7 @@ class MAISACTrainer:
         sac = self.config.sac
         model = SAC(
             "MlpPolicy", _placeholder_env(self.scenario, self.config.n_worlds),
+            **self._sac_extra_kwargs(agent),
             learning_rate=sac.learning_rate, buffer_size=sac.buffer_size, learning_starts=0,
             batch_size=sac.batch_size, tau=sac.tau, gamma=sac.gamma, train_freq=1,
             gradient_steps=sac.gradient_steps, ent_coef=sac.ent_coef,
@@ -149,6 +150,10 @@ class MAISACTrainer:
         )
         self._prepare(model, agent, fresh=True)
         return model
+
+    def _sac_extra_kwargs(self, agent: int) -> dict[str, Any]:
+        """More ``SAC(...)`` arguments for agent ``agent`` (GAIL gives its replay buffer)."""
+        return {}
 
     def _prepare(self, model, agent: int, fresh: bool) -> None:
         from stable_baselines3.common.logger import configure
@@ -268,6 +273,7 @@ class MAISACTrainer:
             "python_random": [python_state[0], list(python_state[1]), python_state[2]],
         }
         (tmp / "trainer.json").write_text(json.dumps(trainer_state), encoding="utf-8")
+        self._save_extra(tmp)
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)  # the checkpoint appears whole, or not at all
         write_text_atomic(self.checkpoint_dir / "latest", final.name)
@@ -291,8 +297,6 @@ class MAISACTrainer:
     @classmethod
     def resume(cls, out_dir: Path, steps: int | None = None) -> MAISACTrainer:
         """A trainer continued from the last complete checkpoint of ``out_dir``."""
-        from stable_baselines3 import SAC
-
         out_dir = Path(out_dir)
         config_path = out_dir / "config.json"
         if not config_path.exists():
@@ -301,13 +305,26 @@ class MAISACTrainer:
         if steps is not None:
             data["steps"] = steps
         trainer = cls(ExpertConfig.model_validate(data), out_dir)
-        checkpoint = trainer.latest_checkpoint()
+        return trainer._restore(trainer.latest_checkpoint())
+
+    def _save_extra(self, folder: Path) -> None:
+        """Anything a subclass adds to a checkpoint (GAIL: its discriminators)."""
+
+    def _load_extra(self, folder: Path) -> None:
+        pass
+
+    def _restore(self, checkpoint: Path | None) -> MAISACTrainer:
+        """Load a checkpoint into this freshly built trainer (nothing to do without one)."""
+        from stable_baselines3 import SAC
+
+        trainer = self
         if checkpoint is None:
             return trainer  # killed before the first checkpoint: start again
         env = _placeholder_env(trainer.scenario, trainer.config.n_worlds)
         trainer.models = []
         for j in range(trainer.n_auvs):
-            model = SAC.load(checkpoint / f"agent{j}.zip", env=env, device="cpu")
+            model = SAC.load(checkpoint / f"agent{j}.zip", env=env, device="cpu",
+                             custom_objects=trainer._sac_extra_kwargs(j))
             model.load_replay_buffer(checkpoint / f"agent{j}_buffer.pkl")
             trainer._prepare(model, j, fresh=False)
             trainer.models.append(model)
@@ -325,6 +342,7 @@ class MAISACTrainer:
         np.random.set_state((kind, np.array(keys, dtype=np.uint32), *rest))
         version, internal, gauss = state["python_random"]
         random.setstate((version, tuple(internal), gauss))
+        trainer._load_extra(checkpoint)
         # Last: loading the models above re-seeded the global generators.
         torch.set_rng_state(torch.load(checkpoint / "torch_rng.pt"))
         return trainer

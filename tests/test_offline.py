@@ -149,3 +149,34 @@ def test_cli_mismatched_environment_or_dataset_is_one_line_exit_2(minari_root, p
     assert corrupted.returncode == 2 and str(broken) in corrupted.stderr
     for folder in ("a", "b", "c"):
         assert not (tmp_path / folder / "checkpoint.pt").exists()  # nothing was trained
+
+
+def test_sigkill_then_resume_matches_an_uninterrupted_run(minari_root, tmp_path):
+    import os
+    import signal
+    import time
+
+    common = ["--algo", "bc", "--minari-dataset", "test/pendulum-random-v0", "--hidden", "16,16",
+              "--batch-size", "16", "--eval-episodes", "1", "--checkpoint-every", "50",
+              "--seed", "3", "--quiet"]
+    out = tmp_path / "killed"
+    process = subprocess.Popen([sys.executable, "-m", "rl", "train-offline", *common,
+                                "--steps", "10000000", "--out", str(out)], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoint.pt").exists() and time.monotonic() < deadline:
+        assert process.poll() is None
+        time.sleep(0.05)
+    # Kill it mid-flight, between checkpoints (well before step 2000).
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    resumed = cli("--resume", "--steps", "2000", "--out", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    straight = cli(*common, "--steps", "2000", "--out", str(tmp_path / "straight"))
+    assert straight.returncode == 0, straight.stderr
+    a = json.loads((out / "metrics.json").read_text())
+    b = json.loads((tmp_path / "straight" / "metrics.json").read_text())
+    assert a["final_return"] == b["final_return"] and a["final_gradient_step"] == 2000
+    mine = torch.load(out / "learner.pt", weights_only=False)["actor"]
+    theirs = torch.load(tmp_path / "straight" / "learner.pt", weights_only=False)["actor"]
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine)

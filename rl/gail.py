@@ -1,0 +1,189 @@
+"""GAIL: a discriminator per AUV and independent SAC generators trained in the world.
+
+Each AUV j has a discriminator D_j(s, a) → logit (expert = 1), trained by binary cross-entropy
+on its own expert transitions (from the dataset) against its own generator transitions (from
+its replay buffer):
+
+    L_D = Σ_j  −E_expert[log σ(D_j)] − E_generator[log(1 − σ(D_j))]
+
+The generators are the MAISAC learners (``rl.maisac``) with one change: the reward of a sampled
+batch is recomputed from the current discriminator *at sample time*,
+r_j(s, a) = softplus(D_j(s, a)) = −log(1 − σ(D_j(s, a))), so no stale reward is ever learned
+from (the environment's reward stays in the buffer only for the record). The learning curve
+still reports the true episode return, repair rate, energy, collisions and net profit.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from rl.config import ExpertConfig
+from rl.maisac import MAISACTrainer
+from rl.networks import BatchedMLP, agent_generators
+from study.io import write_text_atomic
+
+
+class RelabelledReplayBuffer(ReplayBuffer):
+    """An SB3 replay buffer whose sampled rewards come from ``reward_fn(obs, actions)``."""
+
+    reward_fn = None  # set by the trainer after creation (never pickled with the buffer)
+
+    def _get_samples(self, batch_inds, env=None):
+        samples = super()._get_samples(batch_inds, env)
+        if self.reward_fn is None:
+            raise RuntimeError("RelabelledReplayBuffer sampled before its reward_fn was set")
+        with torch.no_grad():
+            rewards = self.reward_fn(samples.observations, samples.actions).reshape(-1, 1)
+        return samples._replace(rewards=rewards.to(samples.rewards.dtype))
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("reward_fn", None)
+        return state
+
+
+class Discriminator:
+    """D_j(s, a) for every agent, batched; ``update`` is one step of L_D."""
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
+                 seeds: list[int], learning_rate: float) -> None:
+        self.net = BatchedMLP(n_agents, [obs_dim + act_dim, *hidden, 1], agent_generators(seeds))
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=learning_rate)
+
+    def logits(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
+
+    def agent_reward(self, agent: int, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """softplus(D_agent(s, a)) for a batch of one agent's transitions [B, ·] → [B]."""
+        x = torch.cat([obs, act], dim=-1)
+        for i, layer in enumerate(self.net.layers):
+            x = torch.addmm(layer.bias[agent], x, layer.weight[agent])
+            if i < len(self.net.layers) - 1:
+                x = torch.relu(x)
+        return torch.nn.functional.softplus(x.squeeze(-1))
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        expert = self.logits(batch["expert_observations"], batch["expert_actions"])
+        generated = self.logits(batch["observations"], batch["actions"])
+        bce = torch.nn.functional.binary_cross_entropy_with_logits
+        loss = (bce(expert, torch.ones_like(expert), reduction="none").mean(dim=1)
+                + bce(generated, torch.zeros_like(generated), reduction="none").mean(dim=1)).sum()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"discriminator_loss": loss.item() / expert.shape[0],
+                "expert_accuracy": (expert > 0).float().mean().item(),
+                "generator_accuracy": (generated < 0).float().mean().item()}
+
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        import copy
+
+        state = copy.deepcopy(state)
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+@dataclass(frozen=True)
+class GAILConfig:
+    dataset: str = ""
+    hidden: tuple[int, ...] = (256, 256)
+    learning_rate: float = 3e-4
+    batch_size: int = 256
+    update_every: int = 4  # batched steps between discriminator updates
+
+
+class GAILTrainer(MAISACTrainer):
+    def __init__(self, config: ExpertConfig, out_dir: Path,
+                 gail: GAILConfig | None = None) -> None:
+        out_dir = Path(out_dir)
+        saved = out_dir / "gail.json"
+        if gail is None:
+            if not saved.exists():
+                raise FileNotFoundError(f"{out_dir}: no gail.json (which dataset?)")
+            data = json.loads(saved.read_text(encoding="utf-8"))
+            gail = GAILConfig(**{**data, "hidden": tuple(data["hidden"])})
+        self.gail = gail
+        self._expert = self._load_expert(Path(gail.dataset))
+        n_agents, _, obs_dim = self._expert["observations"].shape
+        act_dim = self._expert["actions"].shape[2]
+        self.discriminator = Discriminator(n_agents, obs_dim, act_dim, gail.hidden,
+                                           [config.seed * 1000 + 500 + j
+                                            for j in range(n_agents)], gail.learning_rate)
+        self._disc_batches = torch.Generator().manual_seed(config.seed + 11)
+        super().__init__(config, out_dir)
+        if n_agents != self.n_auvs or obs_dim != self.core.layout.size:
+            raise ValueError(f"{gail.dataset} does not match scenario '{self.scenario.name}': "
+                             f"dataset has {n_agents} agents with {obs_dim} observations, the "
+                             f"scenario {self.n_auvs} AUVs with {self.core.layout.size}")
+        self._attach_rewards()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(saved, json.dumps(asdict(gail), indent=2))
+
+    @staticmethod
+    def _load_expert(path: Path) -> dict[str, torch.Tensor]:
+        from rl.dataset import load_dataset
+
+        dataset = load_dataset(path)
+        parts = [dataset.agent_transitions(j) for j in range(dataset.n_agents)]
+        return {key: torch.as_tensor(np.stack([p[key] for p in parts]), dtype=torch.float32)
+                for key in ("observations", "actions")}
+
+    def _sac_extra_kwargs(self, agent: int) -> dict[str, Any]:
+        return {"replay_buffer_class": RelabelledReplayBuffer}
+
+    def _attach_rewards(self) -> None:
+        for j, model in enumerate(self.models):
+            model.replay_buffer.reward_fn = (
+                lambda obs, act, j=j: self.discriminator.agent_reward(j, obs, act))
+
+    def step(self) -> None:
+        super().step()
+        steps = self.steps_done // self.config.n_worlds
+        if (steps % self.gail.update_every == 0
+                and self.models[0].replay_buffer.size() * self.config.n_worlds
+                >= self.gail.batch_size):
+            self._update_discriminator()
+
+    def _update_discriminator(self) -> dict[str, float]:
+        size = self._expert["observations"].shape[1]
+        index = torch.randint(size, (self.gail.batch_size,), generator=self._disc_batches)
+        generated_obs, generated_act = [], []
+        for model in self.models:
+            upper = model.replay_buffer.buffer_size if model.replay_buffer.full else \
+                model.replay_buffer.pos
+            rows = torch.randint(upper, (self.gail.batch_size,), generator=self._disc_batches)
+            cols = torch.randint(model.replay_buffer.n_envs, (self.gail.batch_size,),
+                                 generator=self._disc_batches)
+            generated_obs.append(torch.as_tensor(
+                model.replay_buffer.observations[rows.numpy(), cols.numpy()]))
+            generated_act.append(torch.as_tensor(
+                model.replay_buffer.actions[rows.numpy(), cols.numpy()]))
+        batch = {"expert_observations": self._expert["observations"][:, index],
+                 "expert_actions": self._expert["actions"][:, index],
+                 "observations": torch.stack(generated_obs).float(),
+                 "actions": torch.stack(generated_act).float()}
+        stats = self.discriminator.update(batch)
+        for model in self.models:
+            for key, value in stats.items():
+                model.logger.record(f"gail/{key}", value)
+        return stats
+
+    def _save_extra(self, folder: Path) -> None:
+        torch.save({"discriminator": self.discriminator.state_dict(),
+                    "batches": self._disc_batches.get_state()}, folder / "discriminator.pt")
+
+    def _load_extra(self, folder: Path) -> None:
+        state = torch.load(folder / "discriminator.pt", weights_only=False)
+        self.discriminator.load_state_dict(state["discriminator"])
+        self._disc_batches.set_state(state["batches"])
+        self._attach_rewards()  # the models were reloaded with fresh buffers

@@ -1,0 +1,88 @@
+"""An SB3 SAC expert on a Gymnasium task and its Minari dataset: the classic-control check of
+the offline learners (train an expert, roll it out, learn from the rollouts, compare).
+
+``make_gym_expert`` trains ``SAC("MlpPolicy", env)`` for ``steps``, rolls the (sampled-action)
+expert out for ``episodes`` episodes into a Minari dataset (``data_format="arrow"``) with the
+expert's deterministic mean return and a uniform-random policy's mean return as Minari's
+``ref_max_score`` / ``ref_min_score``, so that
+``normalised = 100·(R − R_random)/(R_expert − R_random)``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from study.io import write_text_atomic
+
+
+def _mean_return(env, act, episodes: int, seed: int) -> float:
+    totals = []
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            observation, reward, terminated, truncated, _ = env.step(act(observation))
+            total += float(reward)
+            done = terminated or truncated
+        totals.append(total)
+    return float(np.mean(totals))
+
+
+def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out_dir: Path,
+                    seed: int = 0) -> dict[str, Any]:
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+    from stable_baselines3 import SAC
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = gym.make(env_id)
+    model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
+    model.learn(steps, progress_bar=False)
+    model.save(out_dir / "expert.zip")
+    buffers = []
+    for episode in range(episodes):
+        observation, _ = env.reset(seed=10_000 + seed * 1000 + episode)
+        obs, acts, rews, terms, truncs = [observation], [], [], [], []
+        done = False
+        while not done:
+            action = model.predict(observation, deterministic=False)[0]
+            observation, reward, terminated, truncated, _ = env.step(action)
+            obs.append(observation)
+            acts.append(action)
+            rews.append(float(reward))
+            terms.append(bool(terminated))
+            truncs.append(bool(truncated))
+            done = terminated or truncated
+        buffers.append(EpisodeBuffer(id=episode, observations=np.asarray(obs),
+                                     actions=np.asarray(acts), rewards=rews, terminations=terms,
+                                     truncations=truncs, infos={}))
+    reference_episodes = 10
+    expert_return = _mean_return(env, lambda o: model.predict(o, deterministic=True)[0],
+                                 reference_episodes, 50_000)
+    rng = np.random.default_rng(seed)
+    space = env.action_space
+    random_return = _mean_return(
+        env, lambda o: rng.uniform(space.low, space.high).astype(space.dtype),
+        reference_episodes, 50_000)
+    minari.create_dataset_from_buffers(
+        dataset_id, buffers, env=env_id, eval_env=env_id,
+        algorithm_name=f"Stable-Baselines3 SAC, {steps} steps, sampled actions",
+        author="auv-node-repair", author_email="none@localhost",
+        code_permalink="rl/gym_expert.py", description=f"SAC expert rollouts on {env_id}",
+        ref_min_score=random_return, ref_max_score=expert_return,
+        data_format="arrow")
+    summary = {"env": env_id, "dataset_id": dataset_id, "expert_steps": steps,
+               "episodes": episodes, "expert_return": expert_return,
+               "random_return": random_return, "reference_episodes": reference_episodes}
+    write_text_atomic(out_dir / "expert.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def normalised_score(value: float, expert: float, random: float) -> float:
+    return 100.0 * (value - random) / (expert - random)
