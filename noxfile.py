@@ -7,6 +7,8 @@ multi-GB CUDA build.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import nox
 
 nox.options.sessions = ["lint", "tests"]
@@ -51,4 +53,14 @@ def study(session: nox.Session) -> None:
 def bench(session: nox.Session) -> None:
     """Benchmarks: ``nox -s bench -- env | solvers | expert`` (``--quick`` for short runs)."""
     _install(session, "bench")
-    session.run("python", "-m", "benchmarks", *(session.posargs or ["env"]))
+    env = {}
+    if "offline" in session.posargs:
+        # The peer, d3rlpy 2.8.1, pins gymnasium 1.0.0: it gets a virtualenv of its own.
+        peer = Path(session.virtualenv.location).parent / "d3rlpy-peer"
+        python = peer / "bin" / "python"
+        if not python.exists():
+            session.run("python", "-m", "venv", str(peer))
+        session.run(str(python), "-m", "pip", "install", "-q", TORCH, "d3rlpy==2.8.1",
+                    external=True)
+        env["D3RLPY_PYTHON"] = str(python)
+    session.run("python", "-m", "benchmarks", *(session.posargs or ["env"]), env=env)

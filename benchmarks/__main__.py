@@ -6,7 +6,8 @@ import argparse
 import importlib
 import sys
 
-SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers", "expert": "benchmarks.expert"}
+SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers", "expert": "benchmarks.expert",
+          "offline": "benchmarks.offline"}
 
 
 def main(argv: list[str] | None = None) -> int:
