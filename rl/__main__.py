@@ -35,7 +35,7 @@ def _train_expert(args: argparse.Namespace) -> int:
     }.items() if value is not None}
     fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
               "n_worlds": args.worlds, "checkpoint_every": args.checkpoint_every,
-              "eval_episodes": args.eval_episodes,
+              "eval_episodes": args.eval_episodes, "warmup": args.warmup,
               "overrides": dict(parse_override(item) for item in args.set), "sac": sac}
     config = load_expert_config("train-expert", **{k: v for k, v in fields.items()
                                                      if v is not None})
@@ -191,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--checkpoint-every", type=int, default=None)
     train.add_argument("--eval-episodes", type=int, default=None)
     train.add_argument("--learning-starts", type=int, default=None)
+    train.add_argument("--warmup", default=None,
+                       help="random (default) or greedy: the scripted controller plus noise "
+                            "fills the buffers before learning starts")
     train.add_argument("--batch-size", type=int, default=None)
     train.add_argument("--buffer-size", type=int, default=None)
     train.add_argument("--gradient-steps", type=int, default=None)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, ValidationError
 
@@ -42,6 +42,10 @@ class ExpertConfig(_Strict):
                                   "checkpoints")
     eval_episodes: int = Field(10, ge=1, le=10_000, description="deterministic evaluation "
                                "episodes at the end")
+    warmup: Literal["random", "greedy"] = Field(
+        "random", description="actions before learning starts: uniform random, or the scripted "
+        "greedy controller plus Gaussian noise (a demonstration warm start of the buffers)")
+    warmup_noise: float = Field(0.2, ge=0, le=2, description="noise std of the greedy warm-up")
     sac: SACConfig = Field(default_factory=SACConfig)
 
 

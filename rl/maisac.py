@@ -5,7 +5,7 @@ buffer, fed only with its own observations, actions and rewards (independent lea
 decentralised execution). SB3 has no multi-agent loop, so this module runs one (domain notes §6):
 
     for every batched step of the B worlds:
-        a_j = SAC_j(o_j)             (uniform random during the first ``learning_starts``)
+        a_j = SAC_j(o_j)             (warm-up actions during the first ``learning_starts``)
         o', r, terminated, truncated = core.step(a)
         buffer_j.add(o_j, o'_j, a_j, r_j, done, TimeLimit.truncated)   # truncation bootstraps
         SAC_j.train(gradient_steps, batch_size)
@@ -46,6 +46,7 @@ from study.core import NodeRepairCore, WorldArrays
 from study.evaluate import episode_seeds, evaluate, mean_metrics
 from study.io import write_text_atomic
 from study.metrics import METRIC_NAMES, episode_metrics
+from study.policies import GreedyController
 from study.progress import Progress
 
 CURVE_COLUMNS = ("env_steps", "episode", "episode_return", "repair_rate", "energy_kj",
@@ -124,6 +125,7 @@ class MAISACTrainer:
         self.scenario = load_scenario(config.scenario, **config.overrides)
         self.core = NodeRepairCore(self.scenario, config.n_worlds)
         self.n_auvs = self.scenario.n_auvs
+        self._scripted = GreedyController(self.scenario)
         self.steps_done = 0  # joint transitions, all worlds together
         self.episodes_done = 0
         self.curve: list[dict[str, float]] = []
@@ -169,7 +171,11 @@ class MAISACTrainer:
 
     def _act(self, observations: np.ndarray) -> np.ndarray:
         if self.steps_done < self.config.sac.learning_starts:
-            return self.warmup_actions.uniform(-1.0, 1.0, size=(*observations.shape[:2], 2))
+            shape = (*observations.shape[:2], 2)
+            if self.config.warmup == "greedy":  # demonstrations of the scripted controller
+                noise = self.warmup_actions.normal(0.0, self.config.warmup_noise, size=shape)
+                return np.clip(self._scripted.act(observations) + noise, -1.0, 1.0)
+            return self.warmup_actions.uniform(-1.0, 1.0, size=shape)
         actions = np.empty((*observations.shape[:2], 2))
         for j, model in enumerate(self.models):
             actions[:, j] = model.predict(observations[:, j], deterministic=False)[0]

@@ -124,3 +124,17 @@ def test_cli_refuses_to_overwrite_a_run_and_to_resume_nothing(tmp_path):
     assert missing.returncode == 2 and "no run to resume" in missing.stderr
     bad = run("--steps", "0")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "steps = 0" in bad.stderr
+
+
+def test_greedy_warmup_fills_the_buffers_with_the_scripted_controller(tmp_path):
+    from study.policies import GreedyController
+
+    config = tiny_config().model_copy(update={"warmup": "greedy", "warmup_noise": 0.0})
+    trainer = MAISACTrainer(config, tmp_path)
+    expected = np.clip(GreedyController(trainer.scenario).act(trainer.observations), -1, 1)
+    assert np.array_equal(trainer._act(trainer.observations), expected)
+    trainer.step()
+    stored = trainer.models[0].replay_buffer.actions[0]  # first row: the 4 worlds, agent 0
+    assert np.allclose(stored, expected[:, 0], atol=1e-6)
+    with pytest.raises(ConfigError, match="warmup"):
+        load_expert_config(warmup="teleport")
