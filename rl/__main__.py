@@ -36,6 +36,7 @@ def _train_expert(args: argparse.Namespace) -> int:
     fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
               "n_worlds": args.worlds, "checkpoint_every": args.checkpoint_every,
               "eval_episodes": args.eval_episodes, "warmup": args.warmup,
+              "reward_scale": args.reward_scale,
               "overrides": dict(parse_override(item) for item in args.set), "sac": sac}
     config = load_expert_config("train-expert", **{k: v for k, v in fields.items()
                                                      if v is not None})
@@ -191,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--checkpoint-every", type=int, default=None)
     train.add_argument("--eval-episodes", type=int, default=None)
     train.add_argument("--learning-starts", type=int, default=None)
+    train.add_argument("--reward-scale", type=float, default=None,
+                       help="multiply rewards by this in the replay buffers (default 1)")
     train.add_argument("--warmup", default=None,
                        help="random (default) or greedy: the scripted controller plus noise "
                             "fills the buffers before learning starts")

@@ -46,6 +46,9 @@ class ExpertConfig(_Strict):
         "random", description="actions before learning starts: uniform random, or the scripted "
         "greedy controller plus Gaussian noise (a demonstration warm start of the buffers)")
     warmup_noise: float = Field(0.2, ge=0, le=2, description="noise std of the greedy warm-up")
+    reward_scale: float = Field(1.0, gt=0, le=1e6, description="rewards are multiplied by "
+                                "this before they enter the replay buffers (curves and "
+                                "evaluations keep the true rewards)")
     sac: SACConfig = Field(default_factory=SACConfig)
 
 

@@ -192,8 +192,8 @@ class MAISACTrainer:
                  for te, tr in zip(out.terminated, out.truncated, strict=True)]
         for j, model in enumerate(self.models):
             model.replay_buffer.add(self.observations[:, j], out.observations[:, j],
-                                    actions[:, j].astype(np.float32), out.rewards[:, j], done,
-                                    infos)
+                                    actions[:, j].astype(np.float32),
+                                    out.rewards[:, j] * config.reward_scale, done, infos)
             model.num_timesteps += config.n_worlds
         self.steps_done += config.n_worlds
         self.observations = out.observations

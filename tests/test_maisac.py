@@ -138,3 +138,16 @@ def test_greedy_warmup_fills_the_buffers_with_the_scripted_controller(tmp_path):
     assert np.allclose(stored, expected[:, 0], atol=1e-6)
     with pytest.raises(ConfigError, match="warmup"):
         load_expert_config(warmup="teleport")
+
+
+def test_reward_scale_applies_to_the_buffers_only(tmp_path):
+    plain = MAISACTrainer(tiny_config(), tmp_path / "plain")
+    scaled = MAISACTrainer(tiny_config().model_copy(update={"reward_scale": 0.01}),
+                           tmp_path / "scaled")
+    for trainer in (plain, scaled):
+        for _ in range(10):  # warm-up steps: the same random actions in both
+            trainer.step()
+    a = plain.models[1].replay_buffer.rewards[:10]
+    b = scaled.models[1].replay_buffer.rewards[:10]
+    assert np.allclose(b, 0.01 * a, rtol=1e-5) and np.abs(a).sum() > 0
+    assert np.array_equal(plain.core.episode_return, scaled.core.episode_return)
