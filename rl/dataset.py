@@ -29,8 +29,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Sequence
@@ -43,6 +41,7 @@ import numpy as np
 from study.config import ScenarioConfig, load_scenario, scenario_to_toml
 from study.core import REWARD_TERMS, NodeRepairCore
 from study.evaluate import episode_seeds, evaluate, mean_metrics
+from study.io import atomic_file
 from study.policies import Policy, RandomPolicy
 
 FORMAT = "node-repair-dataset"
@@ -103,6 +102,21 @@ def rollout(config: ScenarioConfig, policy: Policy, seeds: Sequence[int],
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
 
+def _empty_episodes(E: int, T: int, N: int, D: int, terms_known: bool) -> dict[str, np.ndarray]:
+    """Zeroed arrays of the dataset layout; reward terms NaN and seeds −1 unless known."""
+    fill = 0.0 if terms_known else np.nan
+    return {
+        "observations": np.zeros((E, T + 1, N, D), np.float32),
+        "actions": np.zeros((E, T, N, 2), np.float32),
+        "rewards": np.zeros((E, T, N), np.float32),
+        **{key: np.full((E, T, N), fill, np.float32) for key in TERM_KEYS},
+        "terminations": np.zeros((E, T), bool),
+        "truncations": np.zeros((E, T), bool),
+        "lengths": np.zeros(E, np.int64),
+        "episode_seeds": np.full(E, -1, np.int64),
+    }
+
+
 def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int]):
     E, T, N = len(seeds), config.max_steps, config.n_auvs
     core = NodeRepairCore(config, batch_size=E)
@@ -112,16 +126,8 @@ def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int]):
         replaced = on_reset(core)
         observations = observations if replaced is None else replaced
     D = observations.shape[-1]
-    out = {
-        "observations": np.zeros((E, T + 1, N, D), np.float32),
-        "actions": np.zeros((E, T, N, 2), np.float32),
-        "rewards": np.zeros((E, T, N), np.float32),
-        **{key: np.zeros((E, T, N), np.float32) for key in TERM_KEYS},
-        "terminations": np.zeros((E, T), bool),
-        "truncations": np.zeros((E, T), bool),
-        "lengths": np.zeros(E, np.int64),
-        "episode_seeds": np.asarray(seeds, np.int64),
-    }
+    out = _empty_episodes(E, T, N, D, terms_known=True)
+    out["episode_seeds"][:] = seeds
     out["observations"][:, 0] = observations
     running = np.ones(E, dtype=bool)
     for t in range(T):
@@ -175,16 +181,7 @@ def replay_episodes(buffer_paths: list[Path], episodes: int) -> dict[str, np.nda
         raise DatasetError(f"{buffer_paths[0]}: the replay buffer holds no complete episode")
     T = max(len(rows_) for _, _, rows_ in chosen)
     E, N, D = len(chosen), len(buffers), first.observations.shape[-1]
-    out = {
-        "observations": np.zeros((E, T + 1, N, D), np.float32),
-        "actions": np.zeros((E, T, N, 2), np.float32),
-        "rewards": np.zeros((E, T, N), np.float32),
-        **{key: np.full((E, T, N), np.nan, np.float32) for key in TERM_KEYS},
-        "terminations": np.zeros((E, T), bool),
-        "truncations": np.zeros((E, T), bool),
-        "lengths": np.zeros(E, np.int64),
-        "episode_seeds": np.full(E, -1, np.int64),
-    }
+    out = _empty_episodes(E, T, N, D, terms_known=False)
     for e, (_, w, rows_) in enumerate(chosen):
         L = len(rows_)
         out["lengths"][e] = L
@@ -319,18 +316,9 @@ def checksum(arrays: dict[str, np.ndarray]) -> str:
 def save_dataset(dataset: Dataset, path: Path) -> Path:
     """Write the dataset atomically (temporary file, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     metadata = {**dataset.metadata, "checksum": checksum(dataset.arrays)}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, metadata=np.array(json.dumps(metadata)), **dataset.arrays)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, "wb") as handle:
+        np.savez(handle, metadata=np.array(json.dumps(metadata)), **dataset.arrays)
     dataset.metadata = metadata
     return path
 

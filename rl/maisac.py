@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import random
 import shutil
 from pathlib import Path
@@ -44,7 +43,7 @@ from rl.config import ExpertConfig
 from study.config import ScenarioConfig, load_scenario
 from study.core import NodeRepairCore, WorldArrays
 from study.evaluate import episode_seeds, evaluate, mean_metrics
-from study.io import write_text_atomic
+from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES, episode_metrics
 from study.policies import GreedyController
 from study.progress import Progress
@@ -229,7 +228,7 @@ class MAISACTrainer:
         write_text_atomic(self.out_dir / "config.json",
                           json.dumps(config.model_dump(mode="json"), indent=2))
         bar = Progress(config.steps, "MAISAC", unit="step", start_at=self.steps_done,
-                       stream=None if progress else _Silent())
+                       enabled=progress)
         with bar:
             while self.steps_done < config.steps:
                 before = self.steps_done
@@ -295,10 +294,7 @@ class MAISACTrainer:
                     buffer.unlink()
 
     def _write_curve(self) -> None:
-        lines = [",".join(CURVE_COLUMNS)]
-        for row in self.curve:
-            lines.append(",".join(_fmt(row[c]) for c in CURVE_COLUMNS))
-        write_text_atomic(self.out_dir / "curve.csv", "\n".join(lines) + "\n")
+        write_text_atomic(self.out_dir / "curve.csv", csv_text(self.curve, CURVE_COLUMNS))
 
     @classmethod
     def resume(cls, out_dir: Path, steps: int | None = None) -> MAISACTrainer:
@@ -388,17 +384,3 @@ def _seed_everything(seed: int) -> None:
 
 def _step_name(steps: int) -> str:
     return f"step_{steps:010d}"
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.6g}"
-    return str(value)
-
-
-class _Silent:
-    def write(self, text: str) -> int:
-        return len(text)
-
-    def flush(self) -> None:
-        pass

@@ -20,9 +20,6 @@ from it after a kill. At the end it evaluates over ``eval_episodes`` episodes an
 from __future__ import annotations
 
 import json
-import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -33,7 +30,7 @@ import torch
 from rl.bc import BC, BCConfig
 from rl.maicql import MAICQL, MAICQLConfig
 from study.config import ScenarioConfig, load_scenario
-from study.io import write_text_atomic
+from study.io import atomic_file, csv_text, write_text_atomic
 from study.progress import Progress
 
 
@@ -255,14 +252,8 @@ class OfflineTrainer:
     def save_checkpoint(self) -> None:
         state = {"learner": self.learner.state_dict(), "batches": self.batches.get_state(),
                  "step": self.step_done, "curve": self.curve, "torch": torch.get_rng_state()}
-        fd, tmp = tempfile.mkstemp(prefix=".checkpoint.", suffix=".tmp", dir=self.out_dir)
-        os.close(fd)
-        try:
-            torch.save(state, tmp)
-            os.replace(tmp, self.checkpoint_path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_file(self.checkpoint_path, "wb") as handle:
+            torch.save(state, handle)
 
     def load_checkpoint(self) -> bool:
         if not self.checkpoint_path.exists():
@@ -274,8 +265,12 @@ class OfflineTrainer:
         self.step_done, self.curve = state["step"], state["curve"]
         return True
 
-    def _evaluate(self, episodes: int) -> dict[str, float]:
-        row = {"gradient_step": self.step_done, **self.evaluator(self.learner, episodes)}
+    def _evaluate(self, episodes: int, writer) -> dict[str, float]:
+        """Evaluate the current policy: a curve row, also logged to TensorBoard."""
+        scores = self.evaluator(self.learner, episodes)
+        for key, value in scores.items():
+            writer.add_scalar(f"eval/{key}", value, self.step_done)
+        row = {"gradient_step": self.step_done, **scores}
         self.curve.append(row)
         return row
 
@@ -287,34 +282,23 @@ class OfflineTrainer:
             from torch.utils.tensorboard import SummaryWriter
 
             writer = SummaryWriter(str(self.out_dir / "tensorboard"), purge_step=self.step_done)
-        stream = None if progress else open(os.devnull, "w")  # noqa: SIM115
-        try:
-            with Progress(config.steps, config.algo.upper(), unit="step", stream=stream,
-                          start_at=self.step_done) as bar:
-                while self.step_done < config.steps:
-                    stats = self.learner.update(self.data.sample(config.batch_size,
-                                                                 self.batches))
-                    self.step_done += 1
-                    bar.advance()
-                    if self.step_done % 100 == 0:
-                        for key, value in stats.items():
-                            writer.add_scalar(f"train/{key}", value, self.step_done)
-                    if config.eval_every and self.step_done % config.eval_every == 0 and (
-                            self.step_done < config.steps):
-                        row = self._evaluate(config.eval_episodes)
-                        for key, value in row.items():
-                            if key != "gradient_step":
-                                writer.add_scalar(f"eval/{key}", value, self.step_done)
-                        self._write_curve()
-                    if self.step_done % config.checkpoint_every == 0:
-                        self.save_checkpoint()
-        finally:
-            if stream is not None:
-                stream.close()
-        final = self._evaluate(config.eval_episodes)
-        for key, value in final.items():
-            if key != "gradient_step":
-                writer.add_scalar(f"eval/{key}", value, self.step_done)
+        with Progress(config.steps, config.algo.upper(), unit="step", enabled=progress,
+                      start_at=self.step_done) as bar:
+            while self.step_done < config.steps:
+                stats = self.learner.update(self.data.sample(config.batch_size,
+                                                             self.batches))
+                self.step_done += 1
+                bar.advance()
+                if self.step_done % 100 == 0:
+                    for key, value in stats.items():
+                        writer.add_scalar(f"train/{key}", value, self.step_done)
+                if config.eval_every and self.step_done % config.eval_every == 0 and (
+                        self.step_done < config.steps):
+                    self._evaluate(config.eval_episodes, writer)
+                    self._write_curve()
+                if self.step_done % config.checkpoint_every == 0:
+                    self.save_checkpoint()
+        final = self._evaluate(config.eval_episodes, writer)
         writer.close()
         self.save_checkpoint()
         self._write_curve()
@@ -326,11 +310,8 @@ class OfflineTrainer:
         return metrics
 
     def _write_curve(self) -> None:
-        keys = list(self.curve[0]) if self.curve else ["gradient_step", "return"]
-        lines = [",".join(keys)]
-        for row in self.curve:
-            lines.append(",".join(_fmt(row.get(k, math.nan)) for k in keys))
-        write_text_atomic(self.out_dir / "curve.csv", "\n".join(lines) + "\n")
+        columns = list(self.curve[0]) if self.curve else ["gradient_step", "return"]
+        write_text_atomic(self.out_dir / "curve.csv", csv_text(self.curve, columns))
 
 
 def build(config: OfflineConfig, out_dir: Path, *, dataset: str | None = None,
@@ -367,9 +348,3 @@ def build(config: OfflineConfig, out_dir: Path, *, dataset: str | None = None,
         source = {"minari_dataset": minari_dataset, "eval_env": env_id}
     config = OfflineConfig(**{**asdict(config), "source": source})
     return OfflineTrainer(config, data, evaluator, out_dir)
-
-
-def _fmt(value: Any) -> str:
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else f"{value:.6g}"
-    return str(value)

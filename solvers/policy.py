@@ -35,6 +35,7 @@ class PlanFollower:
         self.core: NodeRepairCore | None = None
         self.plans: list[RepairPlan] = []
         self._known_damage: np.ndarray | None = None
+        self._controller = GreedyController(config)  # flies each world at its plan's speed
 
     def on_reset(self, core: NodeRepairCore) -> np.ndarray:
         self.core = core
@@ -68,8 +69,8 @@ class PlanFollower:
             settings = replace(self.replan_settings, cruise_speeds=faster)
             self.plans[w] = plan_world(core, int(w), settings)
         self._known_damage = core.damaged.copy()
-        speeds = np.array([[plan.cruise_speed] for plan in self.plans])[:, :, None][:, 0]
-        return GreedyController(self.config, cruise_speed=speeds).act(observations)
+        self._controller.cruise_speed = np.array([[plan.cruise_speed] for plan in self.plans])
+        return self._controller.act(observations)
 
 
 def bound_episodes(config: ScenarioConfig, episode_seeds: Sequence[int],

@@ -6,8 +6,6 @@ and the scripted greedy controller); the learners and solvers join through the r
 
 from __future__ import annotations
 
-import csv
-import io
 import re
 import tomllib
 from pathlib import Path
@@ -25,7 +23,7 @@ from study.config import (
     scenario_to_toml,
 )
 from study.evaluate import episode_seeds, evaluate, mean_metrics
-from study.io import write_text_atomic
+from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
 from study.progress import Progress
 from study.registry import get_method, method_names
@@ -116,26 +114,13 @@ def run_study(config: StudyConfig, out_root: Path) -> Path:
     from study.report import write_report  # the top of the experiment layer
 
     out_dir = Path(out_root) / config.name
-    write_text_atomic(out_dir / "results.csv", _csv(rows, RESULT_COLUMNS))
+    write_text_atomic(out_dir / "results.csv", csv_text(rows, RESULT_COLUMNS))
     write_text_atomic(
         out_dir / "episodes.csv",
-        _csv(episode_rows, ("method", "scenario", "seed", "episode", *METRIC_NAMES, "steps")),
+        csv_text(episode_rows, ("method", "scenario", "seed", "episode", *METRIC_NAMES, "steps")),
     )
     write_text_atomic(out_dir / "study.toml", _to_toml(config.model_dump(mode="json")))
     for name, scenario_config in scenarios.items():
         write_text_atomic(out_dir / "scenarios" / f"{name}.toml", scenario_to_toml(scenario_config))
     write_report(out_dir, config)
     return out_dir
-
-
-def _csv(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({c: _fmt(row[c]) for c in columns})
-    return buffer.getvalue()
-
-
-def _fmt(value: Any) -> Any:
-    return f"{value:.6g}" if isinstance(value, float) else value

@@ -11,9 +11,10 @@ class Progress:
     """``with Progress(total, "evaluate") as bar: ... bar.advance()``."""
 
     def __init__(self, total: int, label: str, unit: str = "job", stream: TextIO | None = None,
-                 start_at: int = 0):
+                 start_at: int = 0, enabled: bool = True):
         """``start_at``: work already done before this run (a resumed job); the rate and the
-        ETA count only what this run does."""
+        ETA count only what this run does. ``enabled=False`` draws nothing."""
+        self.enabled = enabled
         self.total = max(total, 1)
         self.label = label
         self.unit = unit
@@ -28,6 +29,8 @@ class Progress:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if not self.enabled:
+            return
         self._draw(force=True)
         self.stream.write("\n")
         self.stream.flush()
@@ -37,6 +40,8 @@ class Progress:
         self._draw(note=note)
 
     def _draw(self, force: bool = False, note: str = "") -> None:
+        if not self.enabled:
+            return
         now = time.perf_counter()
         if not force and now - self._last_draw < 0.2 and self.done < self.total:
             return
