@@ -86,6 +86,24 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    import subprocess
+
+    from study.recording import find_recordings, rerun_command
+
+    try:
+        files = find_recordings(Path(args.path))
+    except FileNotFoundError as err:
+        raise ConfigError(str(err)) from None
+    if args.list:
+        print("\n".join(str(f) for f in files))
+        return 0
+    command = rerun_command()
+    if command is None:
+        raise ConfigError("the Rerun viewer is not installed (pip install rerun-sdk)")
+    return subprocess.run([*command, *map(str, files)], check=False).returncode
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m study", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
     show = sub.add_parser("scenario", help="print a scenario with its overrides applied")
     scenario_args(show)
     show.set_defaults(handler=_cmd_scenario)
+
+    inspect = sub.add_parser("inspect", help="open recordings (.rrd) in the Rerun viewer")
+    inspect.add_argument("path", help="an .rrd file, or a folder: every .rrd under it")
+    inspect.add_argument("--list", action="store_true", help="only print what would be opened")
+    inspect.set_defaults(handler=_cmd_inspect)
     return parser
 
 
