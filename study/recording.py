@@ -36,40 +36,14 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from study.config import ScenarioConfig
-from study.ocean import CurrentField
+from study.display import NODE_STATE_COLORS, auv_color, current_grid, node_state_label
 from study.trace import EpisodeTrace, NodeState
 
 APP_ID = "auv-node-repair"
 STEP, SIM_TIME = "step", "sim_time"
 
-NODE_STATE_COLORS: dict[NodeState, tuple[int, int, int]] = {
-    NodeState.HEALTHY: (150, 150, 150),
-    NodeState.DAMAGED: (220, 40, 40),
-    NodeState.UNDER_REPAIR: (245, 160, 20),
-    NodeState.REPAIRED: (40, 170, 70),
-}
-# Distinct AUV colours (Okabe-Ito, colour-blind safe), cycled beyond eight AUVs.
-AUV_COLORS = ((0, 114, 178), (204, 121, 167), (86, 180, 233), (0, 158, 115),
-              (240, 228, 66), (213, 94, 0), (230, 159, 0), (0, 0, 0))
 # Arrows of the current field per side of the region.
 CURRENT_GRID = 20
-
-
-def auv_color(j: int) -> tuple[int, int, int]:
-    return AUV_COLORS[j % len(AUV_COLORS)]
-
-
-def node_state_label(state: NodeState) -> str:
-    return state.name.lower().replace("_", " ")
-
-
-def current_grid(config: ScenarioConfig, per_side: int = CURRENT_GRID
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cell-centred grid points [P, 2] over the region and the current there [P, 2] (m/s)."""
-    xs = (np.arange(per_side) + 0.5) * config.width_m / per_side
-    ys = (np.arange(per_side) + 0.5) * config.height_m / per_side
-    points = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    return points, CurrentField(config.current).velocity(points)
 
 
 def rerun_command() -> list[str] | None:
@@ -109,7 +83,9 @@ def _log_static_map(rec: rr.RecordingStream, trace: EpisodeTrace,
     w, h = config.width_m, config.height_m
     rec.log("map/region", rr.LineStrips2D([[[0, 0], [w, 0], [w, h], [0, h], [0, 0]]],
                                           colors=[(90, 90, 90)], radii=[0.3]), static=True)
-    points, velocity = current_grid(config)
+    xs, ys, grid = current_grid(config, CURRENT_GRID)
+    points = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    velocity = grid.reshape(-1, 2)
     speed = np.linalg.norm(velocity, axis=1)
     if speed.max() > 0:
         # Arrows scaled so the fastest spans about one grid cell; colour says the speed.
