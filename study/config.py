@@ -70,10 +70,16 @@ class NodeConfig(_Strict):
 
 
 class AUVConfig(_Strict):
-    """AUV kinematics and safety (action mapping follows the authors' related code)."""
+    """AUV kinematics and safety."""
 
-    speed_min_mps: float = Field(0.0, ge=0, le=20, description="commanded ground speed at a0=-1")
-    speed_max_mps: float = Field(2.0, gt=0, le=20, description="commanded ground speed at a0=+1")
+    action_mode: Literal["cartesian", "polar"] = Field(
+        "cartesian",
+        description="cartesian: (a0, a1) is the commanded ground velocity / v_max, its norm "
+        "clipped to 1 and mapped onto [v_min, v_max]; polar (the authors' related code): speed "
+        "v_min + (a0+1)/2·(v_max − v_min), heading a1·π",
+    )
+    speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
+    speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(
         2.5, gt=0, le=20, description="cap on the through-water speed ‖u − V_c(x)‖"
     )

@@ -12,7 +12,8 @@ targets are out of reach of array-at-a-time numpy). Large batches are split into
 worlds stepped on all cores at once (the compiled loops release the GIL). One step of one
 world, in order:
 
- 1. action → commanded ground velocity u (speed from a0, heading a1·π); an AUV that is
+ 1. action → commanded ground velocity u (``auv.action_mode``: "cartesian", u = (a0, a1)·v_max
+    with ‖u‖ clipped to v_max, or "polar", speed from a0 and heading a1·π); an AUV that is
     repairing holds station (u = 0);
  2. through-water velocity w = u − V_c(x), capped at the thrust limit; the AUV moves with the
     ground velocity V_c(x) + w and stops at the region's border;
@@ -111,6 +112,7 @@ class Params(NamedTuple):
     max_steps: int
     speed_min: float
     speed_max: float
+    cartesian: bool  # action mode: (a0, a1) a ground-velocity vector (True) or (speed, heading)
     thrust_limit: float
     collision_distance: float
     safety_distance: float
@@ -144,6 +146,7 @@ def params_of(config: ScenarioConfig) -> Params:
         max_steps=config.max_steps,
         speed_min=auv.speed_min_mps,
         speed_max=auv.speed_max_mps,
+        cartesian=auv.action_mode == "cartesian",
         thrust_limit=auv.thrust_limit_mps,
         collision_distance=auv.collision_distance_m,
         safety_distance=auv.safety_distance_m,
@@ -167,6 +170,33 @@ def params_of(config: ScenarioConfig) -> Params:
         priority_radius=rw.priority_radius_m,
         repair_level=rw.repair_term == "level",
     )
+
+
+def action_for(config: ScenarioConfig, speed: np.ndarray | float,
+               direction: np.ndarray) -> np.ndarray:
+    """The actions [..., 2] that command a ground speed (m/s) along ``direction`` [..., 2].
+
+    The inverse of the step's action mapping in either ``auv.action_mode``; ``direction`` need
+    not be of unit length, and a zero direction means +x. The speed is clipped to
+    [v_min, v_max], the range an action can command.
+    """
+    auv = config.auv
+    v_min, v_max = auv.speed_min_mps, auv.speed_max_mps
+    direction = np.asarray(direction, dtype=np.float64)
+    # Fraction of the speed range: the polar a0 maps it to [-1, 1], the cartesian norm is it.
+    fraction = np.clip((np.asarray(speed, dtype=np.float64) - v_min) / max(v_max - v_min, 1e-12),
+                       0.0, 1.0)
+    actions = np.empty((*direction.shape[:-1], 2))
+    if auv.action_mode == "polar":
+        actions[..., 0] = 2.0 * fraction - 1.0
+        actions[..., 1] = np.arctan2(direction[..., 1], direction[..., 0]) / np.pi
+        return actions
+    length = np.sqrt((direction**2).sum(axis=-1))
+    unit_x = np.where(length > 0, direction[..., 0] / np.where(length > 0, length, 1.0), 1.0)
+    unit_y = np.where(length > 0, direction[..., 1] / np.where(length > 0, length, 1.0), 0.0)
+    actions[..., 0] = unit_x * fraction
+    actions[..., 1] = unit_y * fraction
+    return actions
 
 
 class StepOutput(NamedTuple):
@@ -199,17 +229,33 @@ def _finish_repair(s: WorldArrays, b: int, j: int) -> None:
 
 
 @world_helper
+def _commanded_velocity(a0: float, a1: float, speed_min: float, speed_max: float,
+                        cartesian: bool) -> tuple[float, float]:
+    """The ground velocity (m/s) an action (a0, a1) commands; see ``action_for``."""
+    a0 = min(max(a0, -1.0), 1.0)
+    a1 = min(max(a1, -1.0), 1.0)
+    span = speed_max - speed_min
+    if not cartesian:  # speed from a0, heading a1·π (the authors' code)
+        speed = speed_min + (a0 + 1.0) * 0.5 * span
+        return speed * math.cos(a1 * math.pi), speed * math.sin(a1 * math.pi)
+    # (a0, a1) is the direction; its norm, clipped to 1, sets the speed within [v_min, v_max].
+    norm = math.sqrt(a0 * a0 + a1 * a1)
+    if norm == 0.0:  # no direction: v_min along +x, as the polar mode's a1 = 0
+        return speed_min, 0.0
+    scale = (speed_min + min(norm, 1.0) * span) / norm
+    return a0 * scale, a1 * scale
+
+
+@world_helper
 def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j: int) -> None:
     """Steps 1-3 for AUV j of world b: motion under the current, then Eqs. 5-7."""
     dt = p.dt
     # 1. Commanded ground velocity; station-keeping while repairing.
-    a_speed = min(max(actions[b, j, 0], -1.0), 1.0)
-    a_heading = min(max(actions[b, j, 1], -1.0), 1.0)
-    speed = p.speed_min + (a_speed + 1.0) * 0.5 * (p.speed_max - p.speed_min)
+    ux, uy = _commanded_velocity(actions[b, j, 0], actions[b, j, 1], p.speed_min,
+                                 p.speed_max, p.cartesian)
     if s.repairing[b, j]:
-        speed = 0.0
-    ux = speed * math.cos(a_heading * math.pi)
-    uy = speed * math.sin(a_heading * math.pi)
+        ux = 0.0
+        uy = 0.0
     # 2. Through-water velocity w = u − V_c(x0), capped by the thrust limit.
     cx0 = s.current_here[b, j, 0]
     cy0 = s.current_here[b, j, 1]
@@ -648,7 +694,8 @@ class NodeRepairCore:
     # ---------------------------------------------------------------------------- step
 
     def step(self, actions: np.ndarray) -> StepOutput:
-        """Advance every world by dt. ``actions`` [B, N, 2] in [-1, 1]: (speed, heading)."""
+        """Advance every world by dt. ``actions`` [B, N, 2] in [-1, 1], read per
+        ``auv.action_mode`` (a ground-velocity vector, or speed and heading)."""
         self._actions[...] = actions
         step_args = (
             self.state, self.params, self.current.vortex_table, self.current.background,

@@ -11,7 +11,7 @@ from typing import Protocol
 import numpy as np
 
 from study.config import ScenarioConfig
-from study.core import ObservationLayout
+from study.core import ObservationLayout, action_for
 
 
 class Policy(Protocol):
@@ -60,9 +60,6 @@ class GreedyController:
         wanted = np.clip((distance - 0.5 * cfg.nodes.repair_radius_m) / cfg.dt_s, 0.0,
                          np.minimum(self.cruise_speed, v_max))
         speed = np.where(has_target, wanted, v_min)
-        span = max(v_max - v_min, 1e-12)
-        actions = np.empty((*observations.shape[:-1], 2))
-        actions[..., 0] = np.clip(2.0 * (speed - v_min) / span - 1.0, -1.0, 1.0)
-        actions[..., 1] = np.where(has_target, np.arctan2(offset[..., 1], offset[..., 0]), 0.0)
-        actions[..., 1] /= np.pi
-        return actions
+        # With no target: v_min along +x (a zero direction), i.e. stop when v_min = 0.
+        direction = np.where(has_target[..., None], offset, 0.0)
+        return action_for(cfg, speed, direction)

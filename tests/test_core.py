@@ -89,8 +89,9 @@ def test_reset_worlds_leaves_the_others_alone():
     assert core.t[1] == 0 and core.t[0] == 30
 
 
-def test_greedy_controller_repairs_everything_and_the_episode_terminates(preset):
-    config = load_scenario(preset, nodes__failure_rate_per_s=0.0)
+@pytest.mark.parametrize("mode", ["cartesian", "polar"])
+def test_greedy_controller_repairs_everything_and_the_episode_terminates(preset, mode):
+    config = load_scenario(preset, nodes__failure_rate_per_s=0.0, auv__action_mode=mode)
     core = NodeRepairCore(config, 4)
     observations = core.reset([0, 1, 2, 3])
     controller = GreedyController(config)
@@ -177,3 +178,19 @@ def test_level_repair_reward_is_paid_to_the_time_limit_on_termination():
     assert out.terminated[0]
     # μ = 1 reached at t = 1 and held for the 99 steps saved, plus this step's own level.
     assert out.reward_terms["repair"][0, 0] == pytest.approx(5.0 * (1 + 99))
+
+
+def test_greedy_controller_flies_the_same_episode_in_both_action_modes():
+    # The controller commands ground velocities; the action mode only changes their encoding.
+    cores = {}
+    for mode in ("cartesian", "polar"):
+        config = load_scenario("turbulent", auv__action_mode=mode)
+        core = NodeRepairCore(config, 2)
+        observations = core.reset([5, 6])
+        controller = GreedyController(config)
+        for _ in range(300):
+            observations = core.step(controller.act(observations)).observations
+        cores[mode] = core
+    np.testing.assert_allclose(cores["cartesian"].position, cores["polar"].position, atol=1e-6)
+    np.testing.assert_array_equal(cores["cartesian"].repaired, cores["polar"].repaired)
+    assert cores["polar"].repaired.sum() > 0

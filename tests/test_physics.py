@@ -176,3 +176,54 @@ def test_priority_orders_nodes_as_documented():
     assert base == pytest.approx(expected)
     # Finite at θ = 0 and ℓ = 0 thanks to ε and ε'.
     assert repair_priority(0.0, 0.0, 0.0, **kwargs) == pytest.approx(5000.0 / (50.0 * 0.5))
+
+
+# ------------------------------------------------------------------------------ action modes
+# Raw actions → the ground velocity reached in still water (one step, no border in reach).
+ACTION_MAPPINGS = [
+    ("cartesian", (0.5, 0.0), (1.0, 0.0)),
+    ("cartesian", (0.3, -0.4), (0.6, -0.8)),
+    ("cartesian", (1.0, 1.0), (math.sqrt(2.0), math.sqrt(2.0))),  # norm clipped to v_max
+    ("cartesian", (0.0, 0.0), (0.0, 0.0)),
+    ("cartesian", (3.0, 0.0), (2.0, 0.0)),  # components clipped to [-1, 1] first
+    ("polar", (0.0, 0.5), (0.0, 1.0)),  # speed 1 m/s, heading π/2
+    ("polar", (1.0, 1.0), (-2.0, 0.0)),  # heading π
+    ("polar", (-1.0, 0.3), (0.0, 0.0)),  # a0 = −1: v_min
+]
+
+
+@pytest.mark.parametrize(("mode", "action", "velocity"), ACTION_MAPPINGS)
+def test_action_modes_map_actions_to_ground_velocity(mode, action, velocity):
+    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode)
+    core = placed_core(config, [(100.0, 100.0)])
+    core.step(np.array([[action]], dtype=float))
+    np.testing.assert_allclose(core.velocity[0, 0], velocity, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["cartesian", "polar"])
+def test_a_nonzero_minimum_speed_holds_in_both_modes(mode):
+    # v_min = 0.5: a cartesian norm r ∈ [0, 1] maps onto [v_min, v_max] along its direction,
+    # as the polar a0 does; a zero vector commands v_min along +x (the polar a1 = 0).
+    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode,
+                         auv__speed_min_mps=0.5)
+    core = placed_core(config, [(100.0, 100.0)])
+    slow = {"cartesian": (0.0, 0.0), "polar": (-1.0, 0.0)}[mode]
+    core.step(np.array([[slow]]))
+    np.testing.assert_allclose(core.velocity[0, 0], [0.5, 0.0], atol=1e-12)
+    half = {"cartesian": (0.0, -0.5), "polar": (0.0, -0.5)}[mode]
+    core.step(np.array([[half]]))
+    np.testing.assert_allclose(core.velocity[0, 0], [0.0, -1.25], atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["cartesian", "polar"])
+@pytest.mark.parametrize(("speed", "heading"), [(0.0, 0.0), (0.7, 2.5), (2.0, -1.0),
+                                                 (1.3, math.pi)])
+def test_action_for_inverts_the_mapping(mode, speed, heading):
+    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode)
+    core = placed_core(config, [(100.0, 100.0)])
+    action = action_for(config, speed, heading)
+    assert np.all(np.abs(action) <= 1.0)
+    core.step(action[None, None])
+    np.testing.assert_allclose(core.velocity[0, 0],
+                               [speed * math.cos(heading), speed * math.sin(heading)],
+                               atol=1e-12)

@@ -151,9 +151,10 @@ def test_malformed_top_files_name_the_file_and_the_problem(tmp_path, text, probl
 # ------------------------------------------------------------------------------ planner
 
 
-def test_leg_model_matches_the_simulator_energy():
+@pytest.mark.parametrize("mode", ["cartesian", "polar"])
+def test_leg_model_matches_the_simulator_energy(mode):
     """The plan prices a leg exactly as the simulator charges it (same Eqs. 6-7, same steps)."""
-    config = load_turbulent_single()
+    config = load_turbulent_single(auv__action_mode=mode)
     core = placed_core(config, [(20.0, 20.0)], [(150.0, 120.0)], [True])
     speed = 1.0
     stop_short = 0.5 * config.nodes.repair_radius_m
@@ -170,11 +171,11 @@ def test_leg_model_matches_the_simulator_energy():
     assert core.state.energy_nav[0, 0] == pytest.approx(energy[0, 0], rel=1e-9)
 
 
-def load_turbulent_single():
+def load_turbulent_single(**overrides):
     from study.config import load_scenario
 
     return load_scenario("turbulent", n_auvs=1, n_nodes=1, nodes__failure_rate_per_s=0.0,
-                         nodes__damaged_fraction=1.0)
+                         nodes__damaged_fraction=1.0, **overrides)
 
 
 def small_world(seed: int, n_nodes: int = 10):

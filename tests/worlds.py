@@ -6,6 +6,7 @@ import numpy as np
 
 from study.config import ScenarioConfig, load_scenario
 from study.core import NodeRepairCore
+from study.core import action_for as core_action_for
 
 
 def still_water(**overrides) -> ScenarioConfig:
@@ -36,9 +37,5 @@ def placed_core(
 
 
 def action_for(config: ScenarioConfig, speed: float, heading_rad: float) -> np.ndarray:
-    """The action (a0, a1) that commands a ground speed and heading."""
-    auv = config.auv
-    a0 = 2.0 * (speed - auv.speed_min_mps) / (auv.speed_max_mps - auv.speed_min_mps) - 1.0
-    return np.array([a0, heading_rad / np.pi])
-
-
+    """The action (a0, a1) that commands a ground speed and heading, in the config's mode."""
+    return core_action_for(config, speed, np.array([np.cos(heading_rad), np.sin(heading_rad)]))
