@@ -80,6 +80,8 @@ class EpisodeTrace:
         return self.reward_terms.sum(axis=-1)
 
 
+# The arrays go into the .npz as arrays, the rest into its JSON entry (annotations are
+# strings here: ``from __future__ import annotations``).
 _ARRAY_FIELDS = tuple(f.name for f in fields(EpisodeTrace) if f.type == "np.ndarray")
 _META_FIELDS = ("scenario", "seed", "dt_s", "term_names", "metrics")
 
