@@ -192,14 +192,36 @@ class NodeRepairEvaluator:
     def __call__(self, learner: Learner, episodes: int) -> dict[str, float]:
         from study.evaluate import episode_seeds, evaluate, mean_metrics
 
-        class _Policy:
-            def act(self, observations: np.ndarray) -> np.ndarray:
-                obs = torch.as_tensor(observations, dtype=torch.float32).transpose(0, 1)
-                return learner.act(obs).transpose(0, 1).numpy().astype(np.float64)
-
-        means = mean_metrics(evaluate(self.scenario, _Policy(),
+        means = mean_metrics(evaluate(self.scenario, LearnerPolicy(learner),
                                       episode_seeds(self.seed + 20_000, episodes)))
         return {"return": means.pop("cumulative_reward"), **means}
+
+
+class LearnerPolicy:
+    """An offline learner as a study policy: observations [B, N, D] → actions [B, N, A]
+    (the learner itself works agent-major, [N, B, ·])."""
+
+    def __init__(self, learner: Learner) -> None:
+        self.learner = learner
+
+    @torch.no_grad()
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        obs = torch.as_tensor(observations, dtype=torch.float32).transpose(0, 1)
+        return self.learner.act(obs).transpose(0, 1).numpy().astype(np.float64)
+
+
+def load_trained_policy(run_dir: Path, n_agents: int, obs_dim: int,
+                        act_dim: int = 2) -> LearnerPolicy:
+    """The final policy of a finished ``train-offline`` run (``learner.pt``), for evaluation."""
+    run_dir = Path(run_dir)
+    config_path, weights = run_dir / "config.json", run_dir / "learner.pt"
+    if not weights.exists() or not config_path.exists():
+        raise FileNotFoundError(f"{run_dir}: no finished offline run (learner.pt, config.json)")
+    data = json.loads(config_path.read_text(encoding="utf-8"))
+    config = OfflineConfig(**{**data, "hidden": tuple(data["hidden"])})
+    learner = make_learner(config, n_agents, obs_dim, act_dim)
+    learner.load_state_dict(torch.load(weights, weights_only=False))
+    return LearnerPolicy(learner)
 
 
 # ------------------------------------------------------------------------------ training

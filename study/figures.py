@@ -44,6 +44,7 @@ METHOD_COLORS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#56B4E9", "#E69F00
                  "#F0E442", "#000000", "#999999")
 BAR_COLUMNS = ("method", "scenario", "metric", "iqm", "low", "high")
 BAR_PANELS_PER_ROW = 3
+TRAJECTORY_PANELS_PER_ROW = 4  # a study has up to 7 policies: wrap into rows
 
 
 def _rgb(color: tuple[int, int, int]) -> tuple[float, float, float]:
@@ -124,10 +125,15 @@ def trajectory_figure(traces: Mapping[str, EpisodeTrace], config: ScenarioConfig
     if not traces:
         raise ValueError("trajectory_figure needs at least one trace")
     n = len(traces)
-    fig = Figure(figsize=(3.6 * n + 1.6, 4.2), dpi=DPI, layout="constrained")
-    axes = fig.subplots(1, n, squeeze=False)[0]
+    columns = min(n, TRAJECTORY_PANELS_PER_ROW)
+    rows = -(-n // columns)
+    fig = Figure(figsize=(3.6 * columns + 1.6, 3.9 * rows + 0.3), dpi=DPI, layout="constrained")
+    grid = fig.subplots(rows, columns, squeeze=False).ravel()
+    for unused in grid[n:]:
+        unused.set_axis_off()
+    axes = grid[:n]
     image = None
-    for ax, (method, trace) in zip(axes, traces.items(), strict=True):
+    for index, (ax, (method, trace)) in enumerate(zip(axes, traces.items(), strict=True)):
         image = _draw_current(ax, config)
         _draw_paths(ax, trace)
         _draw_nodes(ax, trace)
@@ -139,7 +145,8 @@ def trajectory_figure(traces: Mapping[str, EpisodeTrace], config: ScenarioConfig
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0].set_ylabel("y (m)", fontsize=8)
+        if index % columns == 0:
+            ax.set_ylabel("y (m)", fontsize=8)
     if image is not None:
         fig.colorbar(image, ax=list(axes), shrink=0.7, aspect=30,
                      label="current speed (m/s)")

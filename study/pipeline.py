@@ -1,17 +1,39 @@
-"""The study: every method × scenario × seed, evaluated on the same episodes, then reported.
+"""The study: train, collect, plan, evaluate every method × scenario × seed, then report.
 
-For now the methods are the simple baselines every later method must beat (a random policy
-and the scripted greedy controller); the learners and solvers join through the registry.
+A study is a typed config (``StudyConfig``; presets ``smoke``, ``quick``, ``paper``). It becomes
+a graph of jobs:
+
+    expert → dataset → maicql, bc, gail      (stages: one job per scenario × seed)
+    evaluate                                  (one job per method × scenario × seed)
+
+Each job runs in ``runs/<study>/<stage>/<label>-<hash>/``, where the hash covers everything that
+determines its result: the stage's settings, the resolved scenario, the seed and the hashes of
+the jobs it reads. A job is finished when its ``done.json`` exists (written last); ``job.json``
+beside it records the config that made it. Re-running a study skips finished jobs, resumes an
+interrupted one from its checkpoints, and reruns only the jobs whose config (or whose upstream
+jobs' config) changed. Jobs run on an executor (``study.executors``: in-process, a local process
+pool, or Ray); each job is deterministic given its seed, so the executor does not change results.
+
+The report (``study.report``) is written from ``runs/<study>/manifest.json`` and the files the
+jobs wrote; it never re-runs anything.
 """
 
 from __future__ import annotations
 
+import csv
+import hashlib
+import json
 import re
+import time
 import tomllib
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from study.config import (
     ConfigError,
@@ -22,26 +44,31 @@ from study.config import (
     load_scenario,
     scenario_to_toml,
 )
-from study.evaluate import episode_seeds, evaluate, mean_metrics
 from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
-from study.progress import Progress
-from study.registry import get_method, method_names
+from study.registry import StageContext, get_method, get_stage, method_names, stages_for
 
-RESULT_COLUMNS = ("method", "scenario", "seed", *METRIC_NAMES, "episodes")
+STUDY_PRESETS = ("smoke", "quick", "paper")
+EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 
 
 class StudyConfig(_Strict):
-    """What a study runs: a product of methods × scenarios × seeds."""
+    """What a study runs: methods × scenarios × seeds, and the settings of every stage."""
 
-    name: str = Field("baselines", description="reports go to <out>/<name>/")
-    scenarios: tuple[str, ...] = ("calm", "turbulent")
-    methods: tuple[str, ...] = ("random", "greedy controller", "OR-Tools plan", "bound")
+    name: str = Field("quick", description="runs go to runs/<name>/, reports to reports/<name>/")
+    scenarios: tuple[str, ...] = Field(("calm", "turbulent"), min_length=1)
+    methods: tuple[str, ...] = Field(
+        ("MAICQL", "MAISAC", "BC", "GAIL", "OR-Tools plan", "greedy controller", "random",
+         "bound"), min_length=1)
     seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
     episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
+    recorded_episodes: int = Field(
+        1, ge=0, le=100, description="episodes of the first seed traced and recorded to Rerun "
+        "per method × scenario")
     overrides: dict[str, Any] = Field(
-        default_factory=dict, description="scenario overrides applied to every scenario"
-    )
+        default_factory=dict, description="scenario overrides applied to every scenario")
+    stages: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="settings per stage: expert, dataset, maicql, bc, gail")
 
     @field_validator("name")
     @classmethod
@@ -56,71 +83,265 @@ class StudyConfig(_Strict):
         unknown = [m for m in value if m not in method_names()]
         if unknown:
             raise ValueError(f"unknown method {unknown[0]!r} (known: {', '.join(method_names())})")
+        if len(set(value)) != len(value):
+            raise ValueError("a method is named twice")
         return value
+
+    @field_validator("seeds")
+    @classmethod
+    def _distinct_seeds(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        if len(set(value)) != len(value):
+            raise ValueError("a seed is named twice")
+        return value
+
+    @model_validator(mode="after")
+    def _recorded_within_episodes(self) -> StudyConfig:
+        if self.recorded_episodes > self.episodes:
+            raise ValueError(f"recorded_episodes ({self.recorded_episodes}) exceeds episodes "
+                             f"({self.episodes})")
+        return self
 
     def resolved_scenarios(self) -> dict[str, ScenarioConfig]:
         """Load every scenario now, so that a bad one fails before any work starts."""
         return {name: load_scenario(name, **self.overrides) for name in self.scenarios}
 
+    def check(self) -> dict[str, ScenarioConfig]:
+        """Everything that can fail before work starts: scenarios and stage settings."""
+        scenarios = self.resolved_scenarios()
+        for stage, settings in self.stages.items():
+            try:
+                spec = get_stage(stage)
+            except KeyError as err:
+                raise ConfigError(f"stages.{stage}: {err.args[0]}") from None
+            spec.check_settings(settings)
+        return scenarios
 
-def load_study(path: str | Path | None = None, **fields: Any) -> StudyConfig:
-    """A study config from a TOML file and/or fields; one-line ``ConfigError`` when invalid."""
+
+def _preset_text(name: str) -> str:
+    return resources.files("study").joinpath("studies", f"{name}.toml").read_text("utf-8")
+
+
+def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
+    """A study from a preset name (``smoke``, ``quick``, ``paper``) or a TOML file, with
+    ``fields`` on top; one-line ``ConfigError`` naming the field when anything is invalid."""
     data: dict[str, Any] = {}
-    source = "study"
-    if path is not None:
-        source = str(path)
+    label = "study"
+    if source is not None:
+        label = str(source)
         try:
-            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+            if str(source) in STUDY_PRESETS:
+                text = _preset_text(str(source))
+            else:
+                text = Path(source).read_text(encoding="utf-8")
+            data = tomllib.loads(text)
         except FileNotFoundError:
-            raise ConfigError(f"{path}: no such study file") from None
+            raise ConfigError(f"{source}: no such study file (presets: "
+                              f"{', '.join(STUDY_PRESETS)})") from None
         except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"{path}: invalid TOML: {err}") from None
+            raise ConfigError(f"{source}: invalid TOML: {err}") from None
     data.update({k: v for k, v in fields.items() if v is not None})
     try:
-        return StudyConfig.model_validate(data)
+        config = StudyConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_one_line(err, source, StudyConfig)) from None
+        raise ConfigError(_one_line(err, label, StudyConfig)) from None
+    config.check()
+    return config
 
 
-def run_study(config: StudyConfig, out_root: Path) -> Path:
-    """Evaluate every job of the study and write ``out_root/<name>/``; returns that folder."""
-    scenarios = config.resolved_scenarios()
-    jobs = [
-        (method, scenario, seed)
-        for scenario in config.scenarios
-        for method in config.methods
-        for seed in config.seeds
-    ]
-    rows: list[dict[str, Any]] = []
-    episode_rows: list[dict[str, Any]] = []
-    with Progress(len(jobs), f"study {config.name}") as bar:
-        for method, scenario, seed in jobs:
-            scenario_config = scenarios[scenario]
-            spec = get_method(method)
-            seeds = episode_seeds(seed, config.episodes)
-            if spec.run_episodes is not None:
-                episodes = spec.run_episodes(scenario_config, seed, seeds)
-            else:
-                assert spec.make_policy is not None
-                episodes = evaluate(scenario_config, spec.make_policy(scenario_config, seed), seeds)
-            means = mean_metrics(episodes)
-            rows.append({"method": method, "scenario": scenario, "seed": seed,
-                         **{k: means[k] for k in METRIC_NAMES}, "episodes": len(episodes)})
-            for index, episode in enumerate(episodes):
-                episode_rows.append({"method": method, "scenario": scenario, "seed": seed,
-                                     "episode": index, **episode})
-            bar.advance(note=f"{method} / {scenario} / seed {seed}")
+# ------------------------------------------------------------------ the job graph
 
-    from study.report import write_report  # the top of the experiment layer
 
-    out_dir = Path(out_root) / config.name
-    write_text_atomic(out_dir / "results.csv", csv_text(rows, RESULT_COLUMNS))
-    write_text_atomic(
-        out_dir / "episodes.csv",
-        csv_text(episode_rows, ("method", "scenario", "seed", "episode", *METRIC_NAMES, "steps")),
-    )
-    write_text_atomic(out_dir / "study.toml", _to_toml(config.model_dump(mode="json")))
-    for name, scenario_config in scenarios.items():
-        write_text_atomic(out_dir / "scenarios" / f"{name}.toml", scenario_to_toml(scenario_config))
-    write_report(out_dir, config)
-    return out_dir
+@dataclass(frozen=True)
+class EvaluationContext:
+    method: str
+    scenario: ScenarioConfig
+    seed: int
+    episodes: int
+    recorded: int  # episodes to trace and record (only for the study's first seed)
+    inputs: dict[str, Path]
+    out_dir: Path
+
+
+@dataclass(frozen=True)
+class Job:
+    key: str  # the folder name: <label>-<hash>
+    stage: str  # a registered stage, or "evaluate"
+    label: str  # for people: "expert / turbulent / seed 1"
+    needs: tuple[str, ...]  # keys of the jobs whose folders it reads
+    context: StageContext | EvaluationContext
+    spec: dict[str, Any] = field(compare=False)  # job.json: what determines the result
+
+    @property
+    def out_dir(self) -> Path:
+        return self.context.out_dir
+
+    @property
+    def done(self) -> bool:
+        return (self.out_dir / "done.json").exists()
+
+
+def _digest(spec: dict[str, Any]) -> str:
+    text = json.dumps(spec, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
+
+
+def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
+    """Every job of the study, upstream jobs first."""
+    scenarios = config.check()
+    study_dir = Path(runs_root) / config.name
+    jobs: list[Job] = []
+    stage_names = stages_for(config.methods)
+    for scenario_name, scenario in scenarios.items():
+        scenario_json = scenario.model_dump(mode="json")
+        for seed in config.seeds:
+            made: dict[str, Job] = {}  # stage → its job for this scenario and seed
+            for stage in stage_names:
+                spec_ = get_stage(stage)
+                upstream = {name: made[name] for name in spec_.needs}
+                spec = {"stage": stage, "settings": config.stages.get(stage, {}),
+                        "scenario": scenario_json, "scenario_source": scenario_name,
+                        "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
+                key = f"{_slug(scenario_name)}-seed{seed}-{_digest(spec)}"
+                context = StageContext(
+                    stage=stage, scenario=scenario, scenario_source=scenario_name,
+                    overrides=dict(config.overrides), seed=seed,
+                    settings=dict(config.stages.get(stage, {})),
+                    inputs={n: j.out_dir for n, j in upstream.items()},
+                    out_dir=study_dir / stage / key)
+                made[stage] = Job(key, stage, f"{stage} / {scenario_name} / seed {seed}",
+                                  tuple(j.key for j in upstream.values()), context, spec)
+                jobs.append(made[stage])
+            for method in config.methods:
+                needs = {name: made[name] for name in get_method(method).needs}
+                recorded = config.recorded_episodes if seed == config.seeds[0] else 0
+                spec = {"stage": "evaluate", "method": method, "scenario": scenario_json,
+                        "scenario_source": scenario_name, "seed": seed,
+                        "episodes": config.episodes, "recorded": recorded,
+                        "inputs": {n: j.key for n, j in needs.items()}}
+                key = f"{_slug(method)}-{_slug(scenario_name)}-seed{seed}-{_digest(spec)}"
+                context = EvaluationContext(method, scenario, seed, config.episodes, recorded,
+                                            {n: j.out_dir for n, j in needs.items()},
+                                            study_dir / "evaluate" / key)
+                jobs.append(Job(key, "evaluate", f"evaluate {method} / {scenario_name} / seed "
+                                f"{seed}", tuple(j.key for j in needs.values()), context, spec))
+    return jobs
+
+
+# ------------------------------------------------------------------ running one job
+
+
+def evaluate_method(context: EvaluationContext) -> None:
+    """Evaluate one method on one scenario and seed; trace and record the first episodes."""
+    from study.evaluate import episode_seeds, evaluate
+
+    spec = get_method(context.method)
+    seeds = episode_seeds(context.seed, context.episodes)
+    if spec.run_episodes is not None:
+        episodes = spec.run_episodes(context.scenario, context.seed, seeds)
+    else:
+        episodes = evaluate(context.scenario,
+                            spec.policy(context.scenario, context.seed, context.inputs), seeds)
+    rows = [{"episode": i, "episode_seed": s, **e} for i, (s, e) in enumerate(
+        zip(seeds, episodes, strict=True))]
+    write_text_atomic(context.out_dir / "episodes.csv", csv_text(rows, EPISODE_COLUMNS))
+    if spec.run_episodes is None:
+        for index in range(context.recorded):
+            _record(context, spec, seeds[index], index)
+
+
+def _record(context: EvaluationContext, spec, episode_seed: int, index: int) -> None:
+    """One episode again with a fresh policy, traced step by step, saved for the figures and
+    logged to a Rerun recording."""
+    from study.recording import write_recording
+    from study.trace import save_trace, trace_episode
+
+    policy = spec.policy(context.scenario, context.seed, context.inputs)
+    trace = trace_episode(context.scenario, policy, episode_seed)
+    save_trace(trace, context.out_dir / f"trace{index}.npz")
+    write_recording(trace, context.scenario, context.out_dir / f"episode{index}.rrd",
+                    method=context.method, scenario=context.scenario.name)
+
+
+def run_job(job: Job) -> float:
+    """Run one job in its folder (unless finished) and mark it done; returns its wall time.
+
+    torch runs single-threaded in every job, whatever the executor, so that results do not
+    depend on how jobs are spread over cores (float reductions differ between thread counts).
+    """
+    if job.done:
+        return 0.0
+    import torch
+
+    torch.set_num_threads(1)
+    job.out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(job.out_dir / "job.json", json.dumps(job.spec, indent=2, default=str))
+    start = time.perf_counter()
+    try:
+        if isinstance(job.context, EvaluationContext):
+            evaluate_method(job.context)
+        else:
+            get_stage(job.stage).run(job.context)
+    except BaseException:
+        write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
+        raise
+    wall = time.perf_counter() - start
+    (job.out_dir / "error.txt").unlink(missing_ok=True)
+    write_text_atomic(job.out_dir / "done.json", json.dumps({"wall_s": wall, "label": job.label,
+                                                             "finished": time.time()}))
+    return wall
+
+
+class StudyError(RuntimeError):
+    """A job failed; the finished jobs are kept and the message names the failed stage."""
+
+
+def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) -> Path:
+    """``runs/<study>/manifest.json``: the study config and every job's folder, for the report."""
+    study_dir = Path(runs_root) / config.name
+    manifest = {
+        "study": config.model_dump(mode="json"),
+        "scenarios": {name: scenario_to_toml(s) for name, s in config.resolved_scenarios().items()},
+        "jobs": [{"key": j.key, "stage": j.stage, "label": j.label,
+                  "folder": str(j.out_dir.relative_to(study_dir)),
+                  "method": getattr(j.context, "method", None),
+                  "scenario": j.spec["scenario_source"],
+                  "seed": j.context.seed} for j in jobs],
+    }
+    path = study_dir / "manifest.json"
+    write_text_atomic(path, json.dumps(manifest, indent=2))
+    write_text_atomic(study_dir / "study.toml", _to_toml(config.model_dump(mode="json")))
+    return path
+
+
+def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
+              reports_root: Path = Path("reports"), executor: str = "process",
+              workers: int | None = None, address: str | None = None,
+              progress: bool = True) -> Path:
+    """Run every unfinished job of the study, then write ``reports_root/<name>/``."""
+    from study.executors import make_executor, run_graph
+    from study.report import write_report
+
+    jobs = build_jobs(config, runs_root)
+    manifest = write_manifest(config, jobs, runs_root)
+    pending = [job for job in jobs if not job.done]
+    if pending:
+        with make_executor(executor, workers=workers, address=address) as backend:
+            failures = run_graph(pending, backend, run_job, progress=progress,
+                                 label=f"study {config.name}")
+        if failures:
+            first_key, message = next(iter(failures.items()))
+            first = next(j for j in jobs if j.key == first_key)
+            more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+            raise StudyError(f"stage '{first.label}' failed: {message}{more}; finished stages "
+                             f"are kept in {Path(runs_root) / config.name}, details in "
+                             f"{first.out_dir / 'error.txt'}")
+    return write_report(manifest, Path(reports_root) / config.name)
+
+
+def read_episodes(path: Path) -> list[dict[str, float]]:
+    with Path(path).open(newline="", encoding="utf-8") as handle:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]

@@ -1,25 +1,40 @@
-"""Comparison report from the files a study wrote (never re-runs anything).
+"""The comparison report, written only from the files a study's jobs wrote (never re-runs).
 
-Reads ``results.csv`` (one row per method × scenario × seed, each the mean over that seed's
-evaluation episodes) and writes ``report.md``: per scenario, each metric's mean over seeds with
-a 95% Student-t confidence interval across seeds, beside the seed paper's Table I.
+Input: ``runs/<study>/manifest.json`` (the study config and every job's folder). Output, in
+``reports/<study>/``: ``results.csv`` (one row per method × scenario × seed, each the mean over
+that seed's evaluation episodes), ``episodes.csv``, ``figures/*.png``, ``report.md``, a
+self-contained ``report.html`` (the same content, images embedded), ``recordings/*.rrd`` (Rerun),
+and the configs that made it (``study.toml``, ``scenarios/*.toml``).
+
+Tables give the interquartile mean over all evaluation episodes of all seeds with a 95%
+two-level bootstrap interval (``study.stats``).
 """
 
 from __future__ import annotations
 
+import base64
 import csv
+import html
+import json
 import math
 import platform
+import re
+import shutil
 import subprocess
 from collections import defaultdict
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from scipy import stats
 
-from study.io import write_text_atomic
+from study.config import load_scenario
+from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
+from study.stats import bootstrap_iqm
+
+RESULT_COLUMNS = ("method", "scenario", "seed", *METRIC_NAMES, "episodes")
 
 COLUMN_TITLES = {
     "cumulative_reward": "Cumulative reward",
@@ -37,47 +52,214 @@ SEED_TABLE_I = (
     ("GAIL", -1276.52, 0.39, 167.81, 5.7),
 )
 
-PACKAGES = ("numpy", "numba", "scipy", "gymnasium", "pettingzoo", "pydantic", "ortools", "cvxpy",
-            "highspy")
+REFERENCE_METHOD = "OR-Tools plan"  # the optimisation reference every method is measured against
+
+PACKAGES = ("numpy", "numba", "scipy", "torch", "stable-baselines3", "gymnasium", "pettingzoo",
+            "pydantic", "ortools", "cvxpy", "highspy", "rerun-sdk", "matplotlib", "minari")
+
+ONLINE_LEARNERS = {"MAISAC": "expert", "GAIL": "gail"}  # method → stage with its curve
+OFFLINE_LEARNERS = {"MAICQL": "maicql", "BC": "bc"}
 
 
-def mean_and_ci(values: list[float], level: float = 0.95) -> tuple[float, float, float]:
-    """Mean and a Student-t confidence interval across seeds (no interval for one seed)."""
-    data = np.asarray(values, dtype=float)
-    mean = float(data.mean())
-    if data.size < 2:
-        return mean, math.nan, math.nan
-    t_quantile = stats.t.ppf(0.5 + level / 2, data.size - 1)
-    half = float(t_quantile * data.std(ddof=1) / math.sqrt(data.size))
-    return mean, mean - half, mean + half
+# ------------------------------------------------------------------ document blocks
 
 
-def _cell(values: list[float]) -> str:
-    if all(math.isnan(v) for v in values):
-        return "–"  # e.g. the bound has only a net profit
-    mean, low, high = mean_and_ci(values)
-    if math.isnan(low):
-        return f"{mean:.3g}"
-    return f"{mean:.4g} [{low:.4g}, {high:.4g}]"
+@dataclass(frozen=True)
+class Heading:
+    level: int
+    text: str
 
 
-def read_results(path: Path) -> list[dict[str, str]]:
+@dataclass(frozen=True)
+class Paragraph:
+    text: str
+
+
+@dataclass(frozen=True)
+class Table:
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True)
+class Image:
+    path: str  # relative to the report folder
+    caption: str
+
+
+@dataclass(frozen=True)
+class Bullets:
+    items: tuple[str, ...]
+
+
+Block = Heading | Paragraph | Table | Image | Bullets
+
+
+def to_markdown(blocks: list[Block]) -> str:
+    lines: list[str] = []
+    for block in blocks:
+        if isinstance(block, Heading):
+            lines += ["#" * block.level + " " + block.text, ""]
+        elif isinstance(block, Paragraph):
+            lines += [block.text, ""]
+        elif isinstance(block, Table):
+            lines.append("| " + " | ".join(block.header) + " |")
+            lines.append("|" + "---|" * len(block.header))
+            lines += ["| " + " | ".join(row) + " |" for row in block.rows]
+            lines.append("")
+        elif isinstance(block, Image):
+            lines += [f"![{block.caption}]({block.path})", "", f"*{block.caption}*", ""]
+        else:
+            lines += [f"- {item}" for item in block.items] + [""]
+    return "\n".join(lines)
+
+
+def _inline_html(text: str) -> str:
+    """Escape, then render the two inline marks the report uses: `code` and **bold**."""
+    out = html.escape(text)
+    out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
+
+
+def to_html(blocks: list[Block], title: str, folder: Path) -> str:
+    """One self-contained page: images are embedded as data URIs."""
+    body: list[str] = []
+    for block in blocks:
+        if isinstance(block, Heading):
+            body.append(f"<h{block.level}>{_inline_html(block.text)}</h{block.level}>")
+        elif isinstance(block, Paragraph):
+            body.append(f"<p>{_inline_html(block.text)}</p>")
+        elif isinstance(block, Table):
+            head = "".join(f"<th>{_inline_html(h)}</th>" for h in block.header)
+            rows = "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in row)
+                           + "</tr>" for row in block.rows)
+            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+        elif isinstance(block, Image):
+            data = base64.b64encode((folder / block.path).read_bytes()).decode("ascii")
+            body.append(f'<figure><img alt="{html.escape(block.caption)}" '
+                        f'src="data:image/png;base64,{data}"><figcaption>'
+                        f"{_inline_html(block.caption)}</figcaption></figure>")
+        else:
+            items = "".join(f"<li>{_inline_html(item)}</li>" for item in block.items)
+            body.append(f"<ul>{items}</ul>")
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
+             "padding:3px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+             "img{max-width:100%}code{background:#f3f3f3;padding:0 3px}"
+             "figcaption{font-style:italic;color:#444}")
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+            f"</title><style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+# ------------------------------------------------------------------ reading the runs
+
+
+@dataclass
+class StudyRuns:
+    """What the jobs of one study wrote, indexed for the report."""
+
+    study_dir: Path
+    config: dict[str, Any]
+    scenario_toml: dict[str, str]
+    # (method, scenario) → {seed: [episode metrics]}
+    episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]]
+    evaluate_dirs: dict[tuple[str, str, int], Path]
+    stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
+
+
+def read_runs(manifest_path: Path) -> StudyRuns:
+    manifest_path = Path(manifest_path)
+    if not manifest_path.exists():
+        raise FileNotFoundError(f"{manifest_path}: no study manifest (run the study first)")
+    manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    study_dir = manifest_path.parent
+    episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]] = defaultdict(dict)
+    evaluate_dirs, stage_dirs = {}, {}
+    for job in manifest["jobs"]:
+        folder = study_dir / job["folder"]
+        if not (folder / "done.json").exists():
+            raise FileNotFoundError(f"{folder}: job '{job['label']}' has not finished")
+        if job["stage"] == "evaluate":
+            with (folder / "episodes.csv").open(newline="", encoding="utf-8") as handle:
+                rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+            episodes[(job["method"], job["scenario"])][job["seed"]] = rows
+            evaluate_dirs[(job["method"], job["scenario"], job["seed"])] = folder
+        else:
+            stage_dirs[(job["stage"], job["scenario"], job["seed"])] = folder
+    return StudyRuns(study_dir, manifest["study"], manifest["scenarios"], dict(episodes),
+                     evaluate_dirs, stage_dirs)
+
+
+def _read_csv(path: Path) -> list[dict[str, float]]:
+    if not path.exists():
+        return []
     with path.open(newline="", encoding="utf-8") as handle:
-        return list(csv.DictReader(handle))
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+
+
+# ------------------------------------------------------------------ aggregates
+
+
+def score_matrix(per_seed: dict[int, list[dict[str, float]]], metric: str) -> np.ndarray:
+    """[seeds, episodes] of one metric (every seed has the same number of episodes)."""
+    return np.array([[e[metric] for e in per_seed[s]] for s in sorted(per_seed)], dtype=float)
+
+
+def aggregate(runs: StudyRuns) -> dict[tuple[str, str, str], tuple[float, float, float]]:
+    """(method, scenario, metric) → (IQM, low, high)."""
+    table = {}
+    for (method, scenario), per_seed in runs.episodes.items():
+        for metric in METRIC_NAMES:
+            table[(method, scenario, metric)] = tuple(bootstrap_iqm(
+                [score_matrix(per_seed, metric)]))
+    return table
+
+
+def _fmt(value: float) -> str:
+    if math.isnan(value):
+        return "–"
+    if value == 0:
+        return "0"
+    magnitude = abs(value)
+    if magnitude >= 100:
+        return f"{value:.1f}"
+    if magnitude >= 1:
+        return f"{value:.2f}"
+    return f"{value:.3g}"
+
+
+def _cell(interval: tuple[float, float, float]) -> str:
+    point, low, high = interval
+    if math.isnan(point):
+        return "–"  # e.g. the bound has only a net profit
+    if low == high:
+        return _fmt(point)
+    return f"{_fmt(point)} [{_fmt(low)}, {_fmt(high)}]"
+
+
+def per_seed_rows(runs: StudyRuns) -> list[dict[str, Any]]:
+    rows = []
+    for (method, scenario), per_seed in runs.episodes.items():
+        for seed in sorted(per_seed):
+            episodes = per_seed[seed]
+            rows.append({"method": method, "scenario": scenario, "seed": seed,
+                         **{m: float(np.mean([e[m] for e in episodes])) for m in METRIC_NAMES},
+                         "episodes": len(episodes)})
+    return rows
+
+
+# ------------------------------------------------------------------ the report
 
 
 def _git_commit() -> str:
     try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
-            cwd=Path(__file__).parent,
-        )
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).parent)
         # Changes to the code count; the reports being written right now do not.
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no", "--", ":/",
              ":(exclude,top)reports"], capture_output=True, text=True, timeout=5,
-            cwd=Path(__file__).parent,
-        )
+            cwd=Path(__file__).parent)
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
     commit = out.stdout.strip() or "unknown"
@@ -94,61 +276,213 @@ def _versions() -> str:
     return ", ".join([f"Python {platform.python_version()}", *found])
 
 
-def write_report(out_dir: Path, study_config) -> Path:
-    """Write ``report.md`` from ``results.csv`` in ``out_dir``."""
-    rows = read_results(out_dir / "results.csv")
-    grouped: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
-        lambda: defaultdict(lambda: defaultdict(list))
-    )
-    for row in rows:
-        for metric in METRIC_NAMES:
-            grouped[row["scenario"]][row["method"]][metric].append(float(row[metric]))
-    seeds = sorted({int(r["seed"]) for r in rows})
-    lines = [
-        f"# Study `{study_config.name}`",
-        "",
-        f"Methods evaluated on the same {study_config.episodes} episodes per seed "
-        f"(seeds {', '.join(map(str, seeds))}); each cell is the mean over seeds of the "
-        "per-seed episode mean, with a 95% Student-t confidence interval across seeds in "
-        "brackets. Conventions (docs/model.md): repair rate is the team's Σ_j μ_j (Eq. 9); "
-        "energy is the team's total; collisions count pair events; net profit is Eq. 10.",
-        "",
-    ]
-    methods_seen = {row["method"] for row in rows}
-    if "OR-Tools plan" in methods_seen or "bound" in methods_seen:
-        lines += [
+def _methods_in_order(runs: StudyRuns) -> list[str]:
+    return list(runs.config["methods"])
+
+
+def _table_i(runs: StudyRuns, table, scenario: str) -> Table:
+    rows = []
+    for method in _methods_in_order(runs):
+        if (method, scenario, METRIC_NAMES[0]) in table:
+            rows.append((method, *(_cell(table[(method, scenario, m)]) for m in METRIC_NAMES)))
+    return Table(("Method", *(COLUMN_TITLES[m] for m in METRIC_NAMES)), tuple(rows))
+
+
+def _gap_table(runs: StudyRuns, table, scenarios: list[str]) -> Table | None:
+    """Net profit of every method against the OR-Tools plan and against the bound."""
+    if not any((REFERENCE_METHOD, s, "net_profit") in table for s in scenarios):
+        return None
+    rows = []
+    for method in _methods_in_order(runs):
+        cells = []
+        for scenario in scenarios:
+            value = table.get((method, scenario, "net_profit"), (math.nan,) * 3)[0]
+            for reference in (REFERENCE_METHOD, "bound"):
+                ref = table.get((reference, scenario, "net_profit"), (math.nan,) * 3)[0]
+                gap = 100.0 * (ref - value) / abs(ref) if ref and not math.isnan(ref) else math.nan
+                cells.append("–" if math.isnan(gap) else f"{gap:+.1f}%")
+        rows.append((method, *cells))
+    header = ["Method"]
+    for scenario in scenarios:
+        header += [f"{scenario}: gap to plan", f"{scenario}: gap to bound"]
+    return Table(tuple(header), tuple(rows))
+
+
+def _learning_curves(runs: StudyRuns, scenario: str, figures: Path) -> list[Block]:
+    from study.figures import learning_curve_figure
+
+    blocks: list[Block] = []
+    for title, learners, x_key, y_key, what in (
+        ("online", ONLINE_LEARNERS, "env_steps", "episode_return",
+         "training-episode return against environment steps"),
+        ("offline", OFFLINE_LEARNERS, "gradient_step", "return",
+         "evaluation return of the deterministic policy against gradient steps"),
+    ):
+        curves: dict[str, list[list[tuple[float, float]]]] = {}
+        for method, stage in learners.items():
+            per_seed = []
+            for seed in runs.config["seeds"]:
+                folder = runs.stage_dirs.get((stage, scenario, seed))
+                rows = _read_csv(folder / "curve.csv") if folder else []
+                if rows:
+                    per_seed.append([(r[x_key], r[y_key]) for r in rows])
+            if per_seed:
+                curves[method] = per_seed
+        if curves:
+            name = f"fig4_{title}_{scenario}.png"
+            learning_curve_figure(curves, figures / name, ylabel="return",
+                                  xlabel=x_key.replace("_", " "),
+                                  title=f"{scenario}: {title} learners")
+            blocks.append(Image(f"figures/{name}", f"Fig. 4 ({scenario}, {title} learners): "
+                                f"{what}; mean over seeds, band min–max."))
+    return blocks
+
+
+def _trajectories(runs: StudyRuns, scenario: str, out_dir: Path, label: str) -> list[Block]:
+    from study.figures import trajectory_figure
+    from study.trace import load_trace
+
+    seed = runs.config["seeds"][0]
+    traces = {}
+    for method in _methods_in_order(runs):
+        folder = runs.evaluate_dirs.get((method, scenario, seed))
+        if folder is not None and (folder / "trace0.npz").exists():
+            traces[method] = load_trace(folder / "trace0.npz")
+    if not traces:
+        return []
+    config = load_scenario(out_dir / "scenarios" / f"{scenario}.toml")  # as the study ran it
+    name = f"{label}_trajectories_{scenario}.png"
+    trajectory_figure(traces, config, out_dir / "figures" / name,
+                      title=f"{scenario}: first evaluation episode, seed {seed}")
+    return [Image(f"figures/{name}", f"{label.capitalize()} ({scenario}): AUV paths of each "
+                  "method over the current field (colour: current speed), nodes by final state.")]
+
+
+def _copy_recordings(runs: StudyRuns, out_dir: Path) -> list[str]:
+    target = out_dir / "recordings"
+    shutil.rmtree(target, ignore_errors=True)
+    copied = []
+    for (method, scenario, _seed), folder in sorted(runs.evaluate_dirs.items()):
+        for rrd in sorted(folder.glob("episode*.rrd")):
+            name = f"{re.sub(r'[^A-Za-z0-9]+', '-', method).strip('-').lower()}_{scenario}_" \
+                   f"{rrd.stem}.rrd"
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(rrd, target / name)
+            copied.append(f"recordings/{name}")
+    return copied
+
+
+def write_report(manifest_path: Path, out_dir: Path) -> Path:
+    """Write the study's report folder from its manifest; returns ``out_dir``."""
+    from study.figures import metric_bars_figure
+
+    runs = read_runs(manifest_path)
+    out_dir = Path(out_dir)
+    figures = out_dir / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    config = runs.config
+    scenarios = list(config["scenarios"])
+    table = aggregate(runs)
+
+    write_text_atomic(out_dir / "results.csv", csv_text(per_seed_rows(runs), RESULT_COLUMNS))
+    episode_rows = [{"method": m, "scenario": s, "seed": seed, **e}
+                    for (m, s), per_seed in runs.episodes.items()
+                    for seed in sorted(per_seed) for e in per_seed[seed]]
+    write_text_atomic(out_dir / "episodes.csv", csv_text(
+        episode_rows, ("method", "scenario", "seed", "episode", "episode_seed", *METRIC_NAMES,
+                       "steps")))
+    shutil.copyfile(runs.study_dir / "study.toml", out_dir / "study.toml")
+    for name, text in runs.scenario_toml.items():
+        write_text_atomic(out_dir / "scenarios" / f"{name}.toml", text)
+
+    seeds = config["seeds"]
+    blocks: list[Block] = [
+        Heading(1, f"Study `{config['name']}`"),
+        Paragraph(
+            f"{len(config['methods'])} methods × {len(scenarios)} scenarios × {len(seeds)} "
+            f"seeds ({', '.join(map(str, seeds))}), {config['episodes']} evaluation episodes "
+            "per seed, the same episode seeds for every method. Each cell is the interquartile "
+            "mean (IQM) over all evaluation episodes of all seeds, with a 95% bootstrap "
+            "interval that resamples seeds, then episodes within each seed (`study/stats.py`). "
+            "Conventions (docs/model.md): repair rate is the team's Σ_j μ_j (Eq. 9); energy "
+            "is the team's total; collisions count pair events; net profit is Eq. 10."),
+        Paragraph(
             "\"OR-Tools plan\" is the clairvoyant full-horizon plan (Eq. 11) executed in the "
-            "simulator; \"bound\" is the LP-relaxation upper bound on the net profit of the "
-            "planning model at reset (straight legs, no failures, no collisions), so it bounds "
-            "the plan, not the simulator: see docs/model.md.",
-            "",
-        ]
-    header = "| Method | " + " | ".join(COLUMN_TITLES[m] for m in METRIC_NAMES) + " |"
-    rule = "|---" * (len(METRIC_NAMES) + 1) + "|"
-    for scenario, methods in grouped.items():
-        lines += [f"## Scenario `{scenario}`", "", header, rule]
-        for method, metrics in methods.items():
-            cells = " | ".join(_cell(metrics[m]) for m in METRIC_NAMES)
-            lines.append(f"| {method} | {cells} |")
-        lines.append("")
-    lines += [
-        "## The seed paper's Table I, for comparison",
-        "",
-        "One run each, no spread reported; absolute values depend on constants the paper does "
-        "not state, so compare orderings and ratios, not numbers.",
-        "",
-        "| Method | Cumulative reward | Repair rate | Energy | Collisions |",
-        "|---|---|---|---|---|",
-        *(f"| {n} | {r} | {m} | {e} | {c} |" for n, r, m, e, c in SEED_TABLE_I),
-        "",
-        "## Provenance",
-        "",
-        "- Study config: `study.toml`; scenario configs: `scenarios/*.toml` (beside this file).",
-        "- Per-episode results: `episodes.csv`; per-seed results: `results.csv`.",
-        f"- Code: git commit {_git_commit()}.",
-        f"- Packages: {_versions()}.",
-        "",
+            "simulator, the optimisation reference; \"bound\" is the LP-relaxation upper bound "
+            "on the planning model's net profit at reset (straight legs, no failures, no "
+            "collisions), so it bounds the plan, not the simulator (docs/model.md)."),
+        Heading(2, "Table I: every method, both scenarios"),
     ]
-    path = out_dir / "report.md"
-    write_text_atomic(path, "\n".join(lines))
-    return path
+    for scenario in scenarios:
+        blocks += [Heading(3, f"Scenario `{scenario}`"), _table_i(runs, table, scenario)]
+    blocks += [
+        Heading(3, "The seed paper's Table I, for comparison"),
+        Paragraph("One run each, no spread reported; absolute values depend on constants the "
+                  "paper does not state, so compare orderings and ratios, not numbers."),
+        Table(("Method", "Cumulative reward", "Repair rate", "Energy", "Collisions"),
+              tuple((n, f"{r:g}", f"{m:g}", f"{e:g}", f"{c:g}")
+                    for n, r, m, e, c in SEED_TABLE_I)),
+    ]
+    gaps = _gap_table(runs, table, scenarios)
+    if gaps is not None:
+        blocks += [
+            Heading(2, "Gap to the optimisation reference"),
+            Paragraph("Net profit (IQM) below the OR-Tools plan and below the bound, in % of "
+                      "the reference; negative: better than the reference."),
+            gaps,
+        ]
+    bars = [{"method": m, "scenario": s, "metric": metric, "iqm": v[0], "low": v[1],
+             "high": v[2]} for (m, s, metric), v in table.items()]
+    metric_bars_figure(bars, figures / "metrics.png")
+    blocks += [Image("figures/metrics.png", "Every metric by method and scenario (IQM, 95% "
+                     "bootstrap interval).")]
+    curves = [b for s in scenarios for b in _learning_curves(runs, s, figures)]
+    if curves:
+        blocks += [Heading(2, "Fig. 4: learning curves"), *curves]
+    for scenario, label in zip(scenarios, ("fig5", "fig6", *(f"fig{i}" for i in range(7, 99))),
+                               strict=False):
+        pictures = _trajectories(runs, scenario, out_dir, label)
+        if pictures:
+            blocks += [Heading(2, f"{label.replace('fig', 'Fig. ')}: trajectories, "
+                                  f"`{scenario}`"), *pictures]
+    blocks += _solver_comparison(runs, table, scenarios)
+    recordings = _copy_recordings(runs, out_dir)
+    if recordings:
+        blocks += [
+            Heading(2, "Rerun recordings"),
+            Paragraph(f"The first evaluation episode of seed {seeds[0]} of every method and "
+                      "scenario: `python -m study inspect "
+                      f"reports/{config['name']}/recordings` opens them (or `rerun FILE.rrd`)."),
+            Bullets(tuple(f"`{r}`" for r in recordings)),
+        ]
+    blocks += [
+        Heading(2, "Provenance"),
+        Bullets((
+            "Study config: `study.toml`; scenario configs: `scenarios/*.toml` (beside this "
+            "file); every job's own config: `job.json` in its folder under "
+            f"`runs/{config['name']}/`.",
+            "Per-episode results: `episodes.csv`; per-seed results: `results.csv`.",
+            f"Code: git commit {_git_commit()}.",
+            f"Packages: {_versions()}.",
+        )),
+    ]
+    write_text_atomic(out_dir / "report.md", to_markdown(blocks))
+    write_text_atomic(out_dir / "report.html",
+                      to_html(blocks, f"Study {config['name']}", out_dir))
+    return out_dir
+
+
+def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Block]:
+    methods = [m for m in ("greedy controller", REFERENCE_METHOD, "bound")
+               if any((m, s, "net_profit") in table for s in scenarios)]
+    if len(methods) < 2:
+        return []
+    rows = tuple((m, *(_cell(table.get((m, s, "net_profit"), (math.nan,) * 3))
+                       for s in scenarios)) for m in methods)
+    return [
+        Heading(2, "Solver comparison"),
+        Paragraph("Net profit (IQM, 95% interval) of the scripted allocation controller "
+                  "(Eqs. 12-13 each step), the clairvoyant plan and its bound. The solvers' "
+                  "own benchmarks against published instances: `nox -s bench -- solvers`."),
+        Table(("Method", *scenarios), rows),
+    ]

@@ -1,0 +1,182 @@
+"""Where a study's jobs run: in this process, on a local process pool, or on a Ray cluster.
+
+The scheduler (``run_graph``) is the same for all three: it submits every job whose upstream
+jobs have finished, waits for any one to finish, and repeats. A failed job's downstream jobs are
+skipped; independent jobs still run, so one failure loses no finished or unrelated work.
+
+- ``serial``: one job at a time in this process (debugging, tests).
+- ``process`` (the default): a pool of worker processes started with ``spawn`` (no state forked
+  from the parent), one job per worker at a time.
+- ``ray``: ``ray.remote`` tasks of one CPU each, on a local Ray instance or the cluster at
+  ``--address``. Jobs read and write their folders under ``runs/``, so on a cluster that folder
+  must be on storage every node sees. Ray is an optional extra: ``pip install -e .[ray]``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from typing import Any, Protocol
+
+from study.config import ConfigError
+from study.progress import Progress
+
+EXECUTORS = ("serial", "process", "ray")
+
+
+class Backend(Protocol):
+    def submit(self, function: Callable[[Any], Any], job: Any) -> Any: ...
+
+    def wait_any(self, handles: Sequence[Any]) -> list[tuple[Any, str | None]]:
+        """Block until at least one handle finished; (handle, error message or None) each."""
+        ...
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[-1] if text else ''}".rstrip(": ")
+
+
+class SerialBackend:
+    def __init__(self) -> None:
+        self._results: dict[int, str | None] = {}
+        self._next = 0
+
+    def submit(self, function: Callable[[Any], Any], job: Any) -> int:
+        handle, self._next = self._next, self._next + 1
+        try:
+            function(job)
+            self._results[handle] = None
+        except Exception as err:
+            self._results[handle] = _one_line(err)
+        return handle
+
+    def wait_any(self, handles: Sequence[int]) -> list[tuple[int, str | None]]:
+        return [(h, self._results.pop(h)) for h in handles]
+
+
+def _worker_init() -> None:
+    # Before torch is imported in the worker: one thread per job, the cores go to the pool.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+class ProcessBackend:
+    def __init__(self, workers: int) -> None:
+        self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
+                                        mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, function: Callable[[Any], Any], job: Any) -> Future:
+        return self.pool.submit(function, job)
+
+    def wait_any(self, handles: Sequence[Future]) -> list[tuple[Future, str | None]]:
+        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
+        return [(f, None if f.exception() is None else _one_line(f.exception()))
+                for f in finished]
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayBackend:
+    def __init__(self, workers: int | None, address: str | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--executor ray needs Ray: pip install -e '.[ray]'") from None
+        self.ray = ray
+        self._started_here = not ray.is_initialized()
+        if self._started_here:
+            options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                       "runtime_env": {"env_vars": {"OMP_NUM_THREADS": "1"}}}
+            if address is None:
+                options["num_cpus"] = workers
+            ray.init(address=address, **options)
+        self._remote: dict[Callable, Any] = {}
+
+    def submit(self, function: Callable[[Any], Any], job: Any) -> Any:
+        if function not in self._remote:
+            self._remote[function] = self.ray.remote(num_cpus=1, max_retries=0)(function)
+        return self._remote[function].remote(job)
+
+    def wait_any(self, handles: Sequence[Any]) -> list[tuple[Any, str | None]]:
+        finished, _ = self.ray.wait(list(handles), num_returns=1)
+        results = []
+        for ref in finished:
+            try:
+                self.ray.get(ref)
+                results.append((ref, None))
+            except self.ray.exceptions.RayTaskError as err:
+                cause = err.cause if isinstance(err.cause, BaseException) else err
+                results.append((ref, _one_line(cause)))
+        return results
+
+    def close(self) -> None:
+        if self._started_here:
+            self.ray.shutdown()
+
+
+@contextmanager
+def make_executor(name: str, workers: int | None = None,
+                  address: str | None = None) -> Iterator[Backend]:
+    """The backend called ``name`` (``serial``, ``process``, ``ray``), closed on exit."""
+    if name not in EXECUTORS:
+        raise ConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, got '{name}'")
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if address is not None and name != "ray":
+        raise ConfigError("--address is for --executor ray")
+    if name == "serial":
+        yield SerialBackend()
+        return
+    count = workers or os.cpu_count() or 1
+    backend: ProcessBackend | RayBackend = (
+        ProcessBackend(count) if name == "process" else RayBackend(workers, address))
+    try:
+        yield backend
+    finally:
+        backend.close()
+
+
+def run_graph(jobs: Sequence[Any], backend: Backend, function: Callable[[Any], Any],
+              progress: bool = True, label: str = "study") -> dict[str, str]:
+    """Run ``function(job)`` for every job once its ``needs`` (keys of other jobs in ``jobs``;
+    keys not in ``jobs`` count as finished) have finished. Returns {failed job key: message};
+    jobs downstream of a failure are skipped, not counted as failed."""
+    waiting = {job.key: job for job in jobs}
+    running: dict[Any, Any] = {}
+    failed: dict[str, str] = {}
+    skipped: set[str] = set()
+    per_stage = Counter(job.stage for job in jobs)
+    finished_per_stage: Counter[str] = Counter()
+
+    def note() -> str:
+        return " · ".join(f"{stage} {finished_per_stage[stage]}/{count}"
+                          for stage, count in per_stage.items())
+
+    with Progress(len(jobs), label, enabled=progress) as bar:
+        while waiting or running:
+            for key, job in list(waiting.items()):
+                if any(n in failed or n in skipped for n in job.needs):
+                    skipped.add(key)
+                    del waiting[key]
+                    bar.advance(note=note())
+                elif not any(n in waiting or n in _running_keys(running) for n in job.needs):
+                    running[backend.submit(function, job)] = job
+                    del waiting[key]
+            if not running:
+                break
+            for handle, error in backend.wait_any(list(running)):
+                job = running.pop(handle)
+                if error is not None:
+                    failed[job.key] = error
+                finished_per_stage[job.stage] += 1
+                bar.advance(note=note())
+    return failed
+
+
+def _running_keys(running: dict[Any, Any]) -> set[str]:
+    return {job.key for job in running.values()}

@@ -1,0 +1,250 @@
+"""The study pipeline: job graph, config hashing, skipping, resuming, failures, executors,
+and the report it writes from the runs alone."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from study import registry
+from study.cli import main
+from study.config import ConfigError
+from study.pipeline import StudyError, build_jobs, load_study, run_study
+from study.report import RESULT_COLUMNS
+
+TINY_STAGES = {
+    "expert": {"steps": 120, "n_worlds": 2, "eval_episodes": 1, "checkpoint_every": 60,
+               "sac": {"learning_starts": 40, "batch_size": 16, "hidden": [16],
+                       "buffer_size": 1000}},
+    "dataset": {"episodes": 2},
+    "maicql": {"steps": 6, "batch_size": 16, "hidden": [16], "eval_every": 3,
+               "eval_episodes": 1, "n_action_samples": 2},
+    "bc": {"steps": 6, "batch_size": 16, "hidden": [16], "eval_episodes": 1},
+}
+
+
+def tiny_study(name: str = "tiny", **fields):
+    settings = {"name": name, "scenarios": ("calm",), "seeds": (0,), "episodes": 2,
+                "methods": ("MAICQL", "MAISAC", "BC", "OR-Tools plan", "greedy controller", "random",
+                            "bound"),
+                "overrides": {"max_steps": 30}, "stages": TINY_STAGES, **fields}
+    return load_study(None, **settings)
+
+
+def done_times(runs: Path) -> dict[str, float]:
+    return {p.parent.name: p.stat().st_mtime_ns for p in runs.rglob("done.json")}
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One tiny study run to the end with the in-process executor."""
+    root = tmp_path_factory.mktemp("study")
+    config = tiny_study()
+    out = run_study(config, root / "runs", root / "reports", executor="serial", progress=False)
+    return config, root, out
+
+
+# ------------------------------------------------------------------ config
+
+
+def test_presets_load_and_validate():
+    for preset in ("smoke", "quick", "paper"):
+        config = load_study(preset)
+        assert config.name == preset
+        assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "GAIL", "OR-Tools plan",
+                                       "greedy controller", "random", "bound"}
+    assert len(load_study("quick").seeds) >= 3 and load_study("quick").episodes >= 10
+    assert len(load_study("paper").seeds) >= 5 and load_study("paper").episodes >= 10
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"methods": ("MAICQL", "nonsense")}, "unknown method 'nonsense'"),
+    ({"stages": {"expert": {"stepz": 3}}}, "stepz"),
+    ({"stages": {"maicql": {"precision": "fp8"}}}, "precision"),
+    ({"stages": {"dataset": {"mixture": "golden"}}}, "mixture"),
+    ({"stages": {"teleport": {}}}, "teleport"),
+    ({"stages": {"expert": {"seed": 3}}}, "set by the study"),
+    ({"episodes": 0}, "episodes"),
+    ({"recorded_episodes": 5, "episodes": 2}, "recorded_episodes"),
+    ({"overrides": {"n_auvs": -1}}, "n_auvs"),
+])
+def test_invalid_study_fails_before_work_with_one_line(fields, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        tiny_study(**fields)
+    assert "\n" not in str(err.value)
+
+
+def test_cli_rejects_a_bad_study_with_status_2_and_writes_nothing(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    status = main(["study", "--preset", "smoke", "--methods", "MAICQL,bogus", "--runs",
+                   str(runs), "--out", str(tmp_path / "reports")])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and err.startswith("error:") and "bogus" in err and "\n" not in err
+    assert not runs.exists()
+
+
+def test_cli_rejects_an_unknown_executor(tmp_path, capsys):
+    status = main(["study", "--preset", "smoke", "--methods", "random", "--executor", "slurm",
+                   "--runs", str(tmp_path / "r"), "--out", str(tmp_path / "o")])
+    assert status == 2 and "--executor" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the job graph
+
+
+def test_graph_has_one_job_per_stage_and_method_and_upstream_first(tmp_path):
+    config = tiny_study(seeds=(0, 1))
+    jobs = build_jobs(config, tmp_path)
+    stages = [j.stage for j in jobs]
+    assert stages.count("expert") == stages.count("dataset") == 2  # per scenario × seed
+    assert stages.count("evaluate") == len(config.methods) * 2
+    seen: set[str] = set()
+    for job in jobs:
+        assert set(job.needs) <= seen, f"{job.label} comes before what it needs"
+        seen.add(job.key)
+    assert all(j.out_dir.parent.parent == tmp_path / "tiny" for j in jobs)
+
+
+def test_changing_one_stage_changes_only_its_keys_and_downstream(tmp_path):
+    base = {j.label: j.key for j in build_jobs(tiny_study(), tmp_path)}
+    stages = {**TINY_STAGES, "maicql": {**TINY_STAGES["maicql"], "steps": 7}}
+    changed = {j.label: j.key for j in build_jobs(tiny_study(stages=stages), tmp_path)}
+    different = {label for label in base if base[label] != changed[label]}
+    assert different == {"maicql / calm / seed 0", "evaluate MAICQL / calm / seed 0"}
+
+
+def test_only_the_first_seed_records(tmp_path):
+    jobs = build_jobs(tiny_study(seeds=(0, 1)), tmp_path)
+    recorded = {(j.context.method, j.context.seed): j.context.recorded
+                for j in jobs if j.stage == "evaluate"}
+    assert recorded[("greedy controller", 0)] == 1 and recorded[("greedy controller", 1)] == 0
+
+
+# ------------------------------------------------------------------ running
+
+
+def test_every_job_finishes_with_its_config_beside_it(finished):
+    config, root, _ = finished
+    for job in build_jobs(config, root / "runs"):
+        assert job.done, job.label
+        assert json.loads((job.out_dir / "job.json").read_text())["stage"] == job.stage
+    greedy = next(j for j in build_jobs(config, root / "runs")
+                  if j.label.startswith("evaluate greedy"))
+    assert (greedy.out_dir / "trace0.npz").exists() and (greedy.out_dir / "episode0.rrd").exists()
+
+
+def test_rerunning_skips_finished_jobs(finished):
+    config, root, _ = finished
+    before = done_times(root / "runs")
+    run_study(config, root / "runs", root / "reports", executor="serial", progress=False)
+    assert done_times(root / "runs") == before
+
+
+def test_changing_one_method_reruns_only_what_depends_on_it(finished, tmp_path):
+    config, root, _ = finished
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    before = done_times(runs)
+    stages = {**TINY_STAGES, "bc": {**TINY_STAGES["bc"], "steps": 4}}
+    run_study(tiny_study(stages=stages), runs, tmp_path / "reports", executor="serial",
+              progress=False)
+    after = done_times(runs)
+    new = set(after) - set(before)
+    assert {name.split("-")[0] for name in new} == {"calm", "bc"}  # bc stage + "bc-calm-..."
+    assert len(new) == 2
+    assert all(after[k] == before[k] for k in before)  # nothing finished was redone
+
+
+def test_a_failed_stage_keeps_finished_work_and_names_itself(tmp_path, monkeypatch):
+    spec = registry.get_stage("dataset")
+
+    def broken(context):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setitem(registry._STAGES, "dataset", dataclasses.replace(spec, run=broken))
+    config = tiny_study("fails")
+    with pytest.raises(StudyError, match=r"stage 'dataset / calm / seed 0' failed: "
+                                         r"RuntimeError: disk on fire") as err:
+        run_study(config, tmp_path / "runs", tmp_path / "reports", executor="serial",
+                  progress=False)
+    assert "\n" not in str(err.value)
+    jobs = {j.label: j for j in build_jobs(config, tmp_path / "runs")}
+    assert jobs["expert / calm / seed 0"].done
+    assert jobs["evaluate greedy controller / calm / seed 0"].done  # independent work ran
+    assert not jobs["dataset / calm / seed 0"].done
+    assert "disk on fire" in (jobs["dataset / calm / seed 0"].out_dir / "error.txt").read_text()
+    assert not jobs["maicql / calm / seed 0"].out_dir.exists()  # downstream never started
+    assert not (tmp_path / "reports").exists()
+
+    monkeypatch.setitem(registry._STAGES, "dataset", spec)  # fixed: the study resumes
+    expert_done = (jobs["expert / calm / seed 0"].out_dir / "done.json").stat().st_mtime_ns
+    run_study(config, tmp_path / "runs", tmp_path / "reports", executor="serial",
+              progress=False)
+    assert all(j.done for j in build_jobs(config, tmp_path / "runs"))
+    assert (jobs["expert / calm / seed 0"].out_dir / "done.json").stat().st_mtime_ns == \
+        expert_done
+
+
+def _episode_files(runs: Path) -> dict[str, str]:
+    return {p.parent.name: p.read_text() for p in sorted(runs.rglob("episodes.csv"))}
+
+
+def test_the_process_pool_gives_identical_results(finished, tmp_path):
+    config, root, _ = finished
+    run_study(config, tmp_path / "runs", tmp_path / "reports", executor="process", workers=2,
+              progress=False)
+    assert _episode_files(tmp_path / "runs") == _episode_files(root / "runs")
+
+
+def test_the_ray_executor_gives_identical_results(finished, tmp_path):
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
+    config, root, _ = finished
+    run_study(config, tmp_path / "runs", tmp_path / "reports", executor="ray", workers=2,
+              progress=False)
+    assert _episode_files(tmp_path / "runs") == _episode_files(root / "runs")
+
+
+# ------------------------------------------------------------------ the report
+
+
+def test_results_csv_has_one_row_per_method_scenario_seed(finished):
+    config, _, out = finished
+    lines = (out / "results.csv").read_text().splitlines()
+    assert tuple(lines[0].split(",")) == RESULT_COLUMNS
+    rows = [line.split(",") for line in lines[1:]]
+    assert sorted(r[0] for r in rows) == sorted(config.methods)
+    assert all(r[1] == "calm" and r[2] == "0" for r in rows)
+
+
+def test_report_has_the_tables_figures_and_provenance(finished):
+    _, _, out = finished
+    text = (out / "report.md").read_text()
+    for needed in ("Table I", "seed paper's Table I", "Gap to the optimisation reference",
+                   "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch"):
+        assert needed in text, needed
+    images = [re.search(r"\]\(([^)]+)\)$", line).group(1) for line in text.splitlines()
+              if line.startswith("![")]
+    assert images and all((out / image).stat().st_size > 1000 for image in images)
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(images)
+    assert 'src="figures' not in page  # self-contained
+    assert list((out / "recordings").glob("*.rrd"))
+
+
+def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path):
+    from study.report import write_report
+
+    config, root, _ = finished
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    write_report(runs / "tiny" / "manifest.json", tmp_path / "again")
+    assert (tmp_path / "again" / "results.csv").read_text() == \
+        (root / "reports" / "tiny" / "results.csv").read_text()
+    next(runs.rglob("evaluate/random-*/done.json")).unlink()
+    with pytest.raises(FileNotFoundError, match="has not finished"):
+        write_report(runs / "tiny" / "manifest.json", tmp_path / "third")
