@@ -1,0 +1,128 @@
+"""The registry of designed rewards: named reward functions with the fixed signature.
+
+Every designed reward is Python source defining
+
+    def reward(state: dict[str, numpy.ndarray]) -> numpy.ndarray   # [T, N]
+
+over the fields of ``study.reward_design.state.STATE_FIELDS``. The default entry, ``seed``, is
+the seed paper's final reward (Eqs. 15-19) written in that signature with the seed's weights
+and this project's readings of it (docs/model.md): on real rollouts it equals the simulator's
+built-in reward under the default ``[reward]`` settings (tested).
+
+A reward written by the design loop is loaded from the loop's output folder
+(``load_designed_reward``) and registered under its name (``register_designed_reward``); the
+study names a designed reward by that name and gets it from ``get_designed_reward``. Built-in
+entries are project code (``trusted``) and may run in-process; anything else runs only in the
+sandbox (``study.reward_design.sandbox``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+DEFAULT_DESIGNED_REWARD = "seed"
+DESIGNED_REWARD_FILE = "designed_reward.json"
+
+SEED_REWARD_SOURCE = '''\
+import numpy as np
+
+# The seed's weights (Eqs. 15-18) and the project's normalisations (docs/model.md).
+ENERGY_WEIGHT = 2.0
+ENERGY_SCALE_J = 100.0
+REPAIR_WEIGHT = 5.0
+COLLISION_WEIGHT = 2.0
+PRIORITY_WEIGHT = 1.0
+PRIORITY_OFFSET_M = 1.0
+PRIORITY_RADIUS_M = 30.0
+
+
+def reward(state):
+    # R1 (Eq. 15): this step's energy, normalised to about one cruise step.
+    r1 = -ENERGY_WEIGHT * state["energy_j"] / ENERGY_SCALE_J
+    # R2 (Eq. 16): the team repair rate as a level, every step; the step that ends the
+    # episode also pays the level of the steps it saved, so finishing never loses to loitering.
+    mu = state["repair_rate"]
+    r2 = REPAIR_WEIGHT * mu * (1.0 + state["terminated"] * state["steps_left"])
+    # R3 (Eq. 17) read as min(d, d_s)/d_s - 1, averaged over the other AUVs (inf: itself).
+    distance = state["pair_distance"]
+    safety = state["safety_distance_m"]
+    closeness = (np.minimum(distance, safety) / safety - 1.0).sum(axis=2)
+    r3 = COLLISION_WEIGHT * closeness / max(distance.shape[1] - 1, 1)
+    # R4 (Eq. 18): 1/(D + o) within d_r of the target being approached.
+    d = state["target_distance"]
+    r4 = np.where(d <= PRIORITY_RADIUS_M, PRIORITY_WEIGHT / (d + PRIORITY_OFFSET_M), 0.0)
+    return r1 + r2 + r3 + r4
+'''
+
+
+@dataclass(frozen=True)
+class DesignedReward:
+    """A named reward function (``source`` defines ``reward(state)``) and where it came from."""
+
+    name: str
+    source: str
+    description: str
+    origin: str  # "built-in: ..." or "design loop: <log>, round r, candidate k"
+    trusted: bool = False  # project code: may run in-process; never true for generated code
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.source.encode("utf-8")).hexdigest()
+
+    def to_json(self) -> str:
+        return json.dumps({**asdict(self), "trusted": False, "sha256": self.sha256}, indent=2)
+
+
+_REGISTRY: dict[str, DesignedReward] = {}
+
+
+def register_designed_reward(reward: DesignedReward, replace: bool = False) -> DesignedReward:
+    if not replace and reward.name in _REGISTRY and _REGISTRY[reward.name] != reward:
+        raise ValueError(f"a different designed reward is already registered as {reward.name!r}")
+    _REGISTRY[reward.name] = reward
+    return reward
+
+
+def designed_reward_names() -> tuple[str, ...]:
+    return tuple(sorted(_REGISTRY))
+
+
+def get_designed_reward(name: str = DEFAULT_DESIGNED_REWARD) -> DesignedReward:
+    """The registered designed reward ``name``, or the one a design-loop folder or its
+    ``designed_reward.json`` holds (registered on the way). KeyError names the choices."""
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    path = Path(name)
+    if path.is_dir() or path.name == DESIGNED_REWARD_FILE:
+        return register_designed_reward(load_designed_reward(path))
+    raise KeyError(f"unknown designed reward {name!r}; registered: "
+                   f"{', '.join(designed_reward_names())}, or a design-reward output folder")
+
+
+def load_designed_reward(path: Path) -> DesignedReward:
+    """Read the reward a design run wrote (its folder, or the JSON file itself). The file's
+    SHA-256 of the source is checked; a loaded reward is never trusted."""
+    path = Path(path)
+    file = path / DESIGNED_REWARD_FILE if path.is_dir() else path
+    try:
+        data = json.loads(file.read_text(encoding="utf-8"))
+        reward = DesignedReward(name=str(data["name"]), source=str(data["source"]),
+                                description=str(data["description"]),
+                                origin=str(data["origin"]), trusted=False)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise KeyError(f"{file}: not a designed reward file ({err})") from None
+    if data.get("sha256") != reward.sha256:
+        raise KeyError(f"{file}: the source does not match its sha256")
+    return reward
+
+
+register_designed_reward(DesignedReward(
+    name=DEFAULT_DESIGNED_REWARD, source=SEED_REWARD_SOURCE,
+    description="the seed's final reward, Eqs. 15-19: energy, team repair rate (level), "
+                "safety distance, approach to the target",
+    origin="built-in: the seed paper's Eqs. 15-19 with this project's readings",
+    trusted=True,
+))
