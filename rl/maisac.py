@@ -32,7 +32,7 @@ import json
 import random
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -48,9 +48,22 @@ from study.metrics import METRIC_NAMES, episode_metrics
 from study.policies import GreedyController
 from study.progress import Progress
 
+if TYPE_CHECKING:
+    from study.core import StepOutput
+
 CURVE_COLUMNS = ("env_steps", "episode", "episode_return", "repair_rate", "energy_kj",
                  "collisions", "net_profit")
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes never share seeds with training episodes
+
+
+class RewardRelabel(Protocol):
+    """A reward that replaces the built-in one in the replay buffers (the reward-design loop's
+    candidates): ``before_step(core)`` is called just before each batched step, then
+    ``__call__(core, out)`` right after it (before any world is reset) returns rewards [B, N]."""
+
+    def before_step(self, core: NodeRepairCore) -> None: ...
+
+    def __call__(self, core: NodeRepairCore, out: StepOutput) -> np.ndarray: ...
 
 
 class _SpacesOnly(gym.Env):
@@ -118,8 +131,10 @@ def load_models(folder: Path) -> list:
 
 
 class MAISACTrainer:
-    def __init__(self, config: ExpertConfig, out_dir: Path) -> None:
+    def __init__(self, config: ExpertConfig, out_dir: Path,
+                 reward_relabel: RewardRelabel | None = None) -> None:
         self.config = config
+        self.reward_relabel = reward_relabel  # not checkpointed: give it again on resume
         self.out_dir = Path(out_dir)
         self.scenario = load_scenario(config.scenario, **config.overrides)
         self.core = NodeRepairCore(self.scenario, config.n_worlds)
@@ -184,7 +199,7 @@ class MAISACTrainer:
         """One batched step of every world, then one round of updates for every agent."""
         config, core = self.config, self.core
         actions = self._act(self.observations)
-        out = core.step(actions)
+        out = self._step_worlds(actions)
         done = out.terminated | out.truncated
         # SB3 bootstraps through a time-limit end when told so in the infos.
         infos = [{"TimeLimit.truncated": bool(tr and not te)}
@@ -206,6 +221,16 @@ class MAISACTrainer:
                     model._update_current_progress_remaining(self.steps_done, config.steps)
                     model.train(gradient_steps=config.sac.gradient_steps,
                                 batch_size=config.sac.batch_size)
+
+    def _step_worlds(self, actions: np.ndarray) -> StepOutput:
+        """``core.step``, with the rewards of ``reward_relabel`` in place of the built-in ones
+        when one is given; episode returns, curves and evaluations keep the built-in reward."""
+        if self.reward_relabel is None:
+            return self.core.step(actions)
+        self.reward_relabel.before_step(self.core)
+        out = self.core.step(actions)
+        rewards = np.asarray(self.reward_relabel(self.core, out), dtype=np.float64)
+        return out._replace(rewards=rewards.reshape(out.rewards.shape))
 
     def _record_episodes(self, worlds: np.ndarray) -> None:
         metrics = episode_metrics(self.core)

@@ -139,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("path", help="an .rrd file, or a folder: every .rrd under it")
     inspect.add_argument("--list", action="store_true", help="only print what would be opened")
     inspect.set_defaults(handler=_cmd_inspect)
+
+    from study.reward_design.command import add_design_reward_command
+
+    add_design_reward_command(sub)  # LLM-aided reward design (docs/reward_design.md)
     return parser
 
 
