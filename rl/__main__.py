@@ -32,11 +32,12 @@ def _train_expert(args: argparse.Namespace) -> int:
         "learning_starts": args.learning_starts, "batch_size": args.batch_size,
         "buffer_size": args.buffer_size, "gradient_steps": args.gradient_steps,
         "hidden": _hidden(args.hidden), "learning_rate": args.learning_rate,
+        "gamma": args.gamma,
     }.items() if value is not None}
     fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
               "n_worlds": args.worlds, "checkpoint_every": args.checkpoint_every,
               "eval_episodes": args.eval_episodes, "warmup": args.warmup,
-              "reward_scale": args.reward_scale,
+              "reward_scale": args.reward_scale, "approach_shaping": args.approach_shaping,
               "overrides": dict(parse_override(item) for item in args.set), "sac": sac}
     config = load_expert_config("train-expert", **{k: v for k, v in fields.items()
                                                      if v is not None})
@@ -202,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--gradient-steps", type=int, default=None)
     train.add_argument("--hidden", default=None, help="hidden sizes, e.g. 256,256")
     train.add_argument("--learning-rate", type=float, default=None)
+    train.add_argument("--gamma", type=float, default=None, help="SAC discount (default 0.99)")
+    train.add_argument("--approach-shaping", type=float, default=None, metavar="W",
+                       help="potential-based shaping, Φ = −W × distance to target (m)")
     train.add_argument("--quiet", action="store_true", help="no progress line")
     coll = sub.add_parser("collect", help="roll the expert out into an offline dataset")
     coll.add_argument("--expert", required=True, help="a train-expert --out folder")

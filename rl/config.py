@@ -49,6 +49,10 @@ class ExpertConfig(_Strict):
     reward_scale: float = Field(1.0, gt=0, le=1e6, description="rewards are multiplied by "
                                 "this before they enter the replay buffers (curves and "
                                 "evaluations keep the true rewards)")
+    approach_shaping: float = Field(
+        0.0, ge=0, le=1e3, description="potential-based shaping of the buffer rewards, "
+        "γΦ(s') − Φ(s) with Φ = −this × the distance (m) to the AUV's target (0: off); it "
+        "leaves the optimal policy unchanged (curves and evaluations keep the true rewards)")
     sac: SACConfig = Field(default_factory=SACConfig)
 
 

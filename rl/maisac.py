@@ -41,7 +41,7 @@ from gymnasium import spaces
 
 from rl.config import ExpertConfig
 from study.config import ScenarioConfig, load_scenario
-from study.core import NodeRepairCore, WorldArrays
+from study.core import NodeRepairCore, ObservationLayout, WorldArrays
 from study.evaluate import episode_seeds, evaluate, mean_metrics
 from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES, episode_metrics
@@ -204,10 +204,16 @@ class MAISACTrainer:
         # SB3 bootstraps through a time-limit end when told so in the infos.
         infos = [{"TimeLimit.truncated": bool(tr and not te)}
                  for te, tr in zip(out.terminated, out.truncated, strict=True)]
+        rewards = out.rewards
+        if config.approach_shaping > 0:
+            rewards = rewards + approach_shaping(self.core.layout, self.observations,
+                                                 out.observations, out.terminated,
+                                                 config.sac.gamma, config.approach_shaping,
+                                                 self.scenario.diagonal_m)
         for j, model in enumerate(self.models):
             model.replay_buffer.add(self.observations[:, j], out.observations[:, j],
                                     actions[:, j].astype(np.float32),
-                                    out.rewards[:, j] * config.reward_scale, done, infos)
+                                    rewards[:, j] * config.reward_scale, done, infos)
             model.num_timesteps += config.n_worlds
         self.steps_done += config.n_worlds
         self.observations = out.observations
@@ -399,6 +405,26 @@ class MAISACTrainer:
         write_text_atomic(self.out_dir / "evaluation.json", json.dumps(evaluation, indent=2))
         self._write_curve()
         return expert_dir
+
+
+def approach_shaping(layout: ObservationLayout, observations: np.ndarray,
+                     next_observations: np.ndarray, terminated: np.ndarray, gamma: float,
+                     weight: float, diagonal_m: float) -> np.ndarray:
+    """Potential-based shaping F = γΦ(s') − Φ(s) (Ng, Harada & Russell 1999), [B, N].
+
+    Φ = −weight × the distance (m) to the AUV's assigned target, 0 without one: approaching
+    pays now what the repair pays only on arrival. The target is a function of the state (the
+    allocator is deterministic), so Φ is a potential and the optimal policy is unchanged; the
+    absorbing state after termination has Φ = 0.
+    """
+
+    def potential(obs: np.ndarray) -> np.ndarray:
+        offset = obs[..., layout.target_offset].astype(np.float64) * diagonal_m
+        has_target = obs[..., layout.has_target] > 0.5
+        return np.where(has_target, -weight * np.sqrt((offset**2).sum(axis=-1)), 0.0)
+
+    after = np.where(terminated[:, None], 0.0, potential(next_observations))
+    return gamma * after - potential(observations)
 
 
 def _seed_everything(seed: int) -> None:

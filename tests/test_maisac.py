@@ -151,3 +151,42 @@ def test_reward_scale_applies_to_the_buffers_only(tmp_path):
     b = scaled.models[1].replay_buffer.rewards[:10]
     assert np.allclose(b, 0.01 * a, rtol=1e-5) and np.abs(a).sum() > 0
     assert np.array_equal(plain.core.episode_return, scaled.core.episode_return)
+
+
+def test_approach_shaping_is_the_discounted_change_of_minus_the_target_distance():
+    from rl.maisac import approach_shaping
+    from study.core import ObservationLayout
+
+    layout, diagonal = ObservationLayout(1), 100.0
+    obs = np.zeros((3, 1, layout.size), dtype=np.float32)
+    obs[:, 0, layout.has_target] = 1.0
+    obs[:, 0, layout.target_offset] = [0.3, 0.4]  # 50 m away
+    after = obs.copy()
+    after[0, 0, layout.target_offset] = [0.06, 0.08]  # 10 m away
+    after[1, 0, layout.has_target] = 0.0  # no target any more: Φ = 0
+    terminated = np.array([False, False, True])  # world 2 ends: the absorbing state has Φ = 0
+    shaped = approach_shaping(layout, obs, after, terminated, 0.9, 2.0, diagonal)
+    np.testing.assert_allclose(shaped[:, 0], [0.9 * -20.0 + 100.0, 100.0, 100.0], rtol=1e-6)
+
+
+def test_shaping_changes_the_buffer_rewards_but_not_the_curve(tmp_path):
+    from rl.maisac import approach_shaping
+
+    # Warm-up only (learning starts at the end): both runs take the same random actions.
+    base = tiny_config(steps=160)
+    base = base.model_copy(update={"sac": base.sac.model_copy(update={"learning_starts": 160})})
+    plain = MAISACTrainer(base, tmp_path / "plain")
+    shaped = MAISACTrainer(base.model_copy(update={"approach_shaping": 0.5}), tmp_path / "shaped")
+    plain.train(progress=False)
+    shaped.train(progress=False)
+    assert read_curve(tmp_path / "shaped") == read_curve(tmp_path / "plain")
+    buffer = shaped.models[1].replay_buffer
+    terminated = buffer.dones[:40] * (1 - buffer.timeouts[:40]) > 0.5
+    expected = np.stack([
+        approach_shaping(shaped.core.layout, buffer.observations[t][:, None],
+                         buffer.next_observations[t][:, None], terminated[t], base.sac.gamma,
+                         0.5, shaped.scenario.diagonal_m)[:, 0]
+        for t in range(40)])
+    added = buffer.rewards[:40] - plain.models[1].replay_buffer.rewards[:40]
+    np.testing.assert_allclose(added, expected, rtol=1e-4, atol=1e-3)
+    assert np.abs(added).max() > 0.1
