@@ -43,10 +43,15 @@ def lint(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def study(session: nox.Session) -> None:
-    """The main job: evaluate every method on both scenarios and write reports/<study>/."""
-    _install(session)
-    args = session.posargs or ["--name", "baselines"]
-    session.run("python", "-m", "study", "study", *args)
+    """The main job: train, plan and evaluate every method, write reports/<study>/.
+
+    ``nox -s study`` runs the ``quick`` preset; ``nox -s study -- --preset paper --executor ray``
+    passes anything to ``python -m study study``. Ray is installed only when asked for."""
+    if "ray" in session.posargs:
+        _install(session, "ray")
+    else:
+        _install(session)
+    session.run("python", "-m", "study", "study", *(session.posargs or ["--preset", "quick"]))
 
 
 @nox.session(python=PYTHON)

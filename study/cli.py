@@ -1,4 +1,4 @@
-"""Command line: ``python -m study {run,study,scenario}``.
+"""Command line: ``python -m study {run,study,report,scenario,inspect,...}``.
 
 Every bad input (a config value, an unknown key, a missing file, an unknown method) prints
 one line ``error: ...`` naming what is wrong and exits with status 2, before anything is
@@ -48,8 +48,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(str(err.args[0])) from None
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-    episodes = evaluate(config, method.make_policy(config, args.seed),
-                        episode_seeds(args.seed, args.episodes))
+    seeds = episode_seeds(args.seed, args.episodes)
+    if method.run_episodes is not None:
+        episodes = method.run_episodes(config, args.seed, seeds)
+    else:
+        try:
+            policy = method.policy(config, args.seed)
+        except ValueError as err:  # a learner: it needs its trained stages
+            raise ConfigError(str(err)) from None
+        episodes = evaluate(config, policy, seeds)
     means = mean_metrics(episodes)
     print(f"{method.name} on {config.name}, {len(episodes)} episodes (seed {args.seed}):")
     for name, value in means.items():
@@ -65,19 +72,37 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
-    from study.pipeline import load_study, run_study
+    from study.pipeline import StudyError, load_study, run_study
 
     config = load_study(
-        args.config,
+        args.config or args.preset,
         name=args.name,
         scenarios=_split(args.scenarios),
         methods=_split(args.methods),
         seeds=_seeds(args.seeds),
         episodes=args.episodes,
-    )
-    config.resolved_scenarios()  # fail on a bad scenario before any work starts
-    out_dir = run_study(config, Path(args.out))
-    print(f"wrote {out_dir / 'results.csv'} and {out_dir / 'report.md'}")
+    )  # checks every scenario and stage setting: a bad one fails before any work starts
+    try:
+        out_dir = run_study(config, Path(args.runs), Path(args.out), executor=args.executor,
+                            workers=args.workers, address=args.address,
+                            progress=not args.quiet)
+    except StudyError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"wrote {out_dir / 'report.md'}, {out_dir / 'report.html'} and "
+          f"{out_dir / 'results.csv'}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from study.report import write_report
+
+    manifest = Path(args.runs) / args.name / "manifest.json"
+    try:
+        out_dir = write_report(manifest, Path(args.out) / args.name)
+    except FileNotFoundError as err:
+        raise ConfigError(str(err)) from None
+    print(f"wrote {out_dir / 'report.md'}")
     return 0
 
 
@@ -121,15 +146,29 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="folder for metrics.json and scenario.toml")
     run.set_defaults(handler=_cmd_run)
 
-    study = sub.add_parser("study", help="every method x scenario x seed, then the report")
-    study.add_argument("--config", default=None, help="study TOML file")
-    study.add_argument("--name", default=None)
+    study = sub.add_parser("study", help="train, plan, evaluate every method x scenario x "
+                           "seed, then write the report")
+    study.add_argument("--preset", default="quick", help="smoke, quick (default) or paper")
+    study.add_argument("--config", default=None, help="a study TOML file (instead of a preset)")
+    study.add_argument("--name", default=None, help="default: the preset's name")
     study.add_argument("--scenarios", default=None, help="comma-separated")
     study.add_argument("--methods", default=None, help="comma-separated")
     study.add_argument("--seeds", default=None, help="comma-separated integers")
     study.add_argument("--episodes", type=int, default=None)
-    study.add_argument("--out", default="reports")
+    study.add_argument("--runs", default="runs", help="where the stages work (runs/<name>/)")
+    study.add_argument("--out", default="reports", help="where reports go (reports/<name>/)")
+    study.add_argument("--executor", default="process", help="serial, process or ray")
+    study.add_argument("--workers", type=int, default=None, help="parallel jobs (default: "
+                       "the number of cores)")
+    study.add_argument("--address", default=None, help="a Ray cluster's address")
+    study.add_argument("--quiet", action="store_true", help="no progress line")
     study.set_defaults(handler=_cmd_study)
+
+    report = sub.add_parser("report", help="write a study's report again from its runs")
+    report.add_argument("--name", required=True, help="the study's name")
+    report.add_argument("--runs", default="runs")
+    report.add_argument("--out", default="reports")
+    report.set_defaults(handler=_cmd_report)
 
     show = sub.add_parser("scenario", help="print a scenario with its overrides applied")
     scenario_args(show)
