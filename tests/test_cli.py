@@ -29,24 +29,29 @@ def test_run_smoke_writes_metrics_and_config(tmp_path):
     assert "max_steps = 50" in (out / "scenario.toml").read_text()
 
 
-def test_study_smoke_writes_results_and_report(tmp_path):
-    result = cli("study", "--name", "smoke", "--seeds", "0,1", "--episodes", "2",
-                 "--out", str(tmp_path))
+def test_study_smoke_preset_runs_end_to_end(tmp_path):
+    """The smoke preset through the CLI on the default process pool: every stage, every
+    method, both scenarios, the report and the recordings."""
+    result = cli("study", "--preset", "smoke", "--runs", str(tmp_path / "runs"),
+                 "--out", str(tmp_path / "reports"), "--quiet")
     assert result.returncode == 0, result.stderr
-    folder = tmp_path / "smoke"
+    folder = tmp_path / "reports" / "smoke"
     with (folder / "results.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert list(rows[0]) == ["method", "scenario", "seed", "cumulative_reward", "repair_rate",
                              "energy_kj", "collisions", "net_profit", "episodes"]
-    assert len(rows) == 4 * 2 * 2  # methods × scenarios × seeds
-    assert {r["method"] for r in rows} == {"random", "greedy controller", "OR-Tools plan", "bound"}
+    methods = {"MAICQL", "MAISAC", "BC", "GAIL", "OR-Tools plan", "greedy controller",
+               "random", "bound"}
+    assert len(rows) == len(methods) * 2  # methods × scenarios × the one seed
+    assert {r["method"] for r in rows} == methods
     for row in rows:
         if row["method"] == "bound":  # the bound has a net profit and nothing else
             assert row["repair_rate"] == "nan" and float(row["net_profit"]) > 0
     report = (folder / "report.md").read_text()
-    assert "## Scenario `turbulent`" in report and "Table I" in report
+    assert "### Scenario `turbulent`" in report and "Table I" in report
     assert (folder / "study.toml").exists() and (folder / "scenarios" / "calm.toml").exists()
-    assert not list(folder.rglob("*.tmp"))
+    assert len(list((folder / "recordings").glob("*.rrd"))) == 7 * 2  # every policy × scenario
+    assert not list(tmp_path.rglob("*.tmp"))
 
 
 @pytest.mark.parametrize(
