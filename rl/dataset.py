@@ -95,10 +95,13 @@ class Dataset:
 
 
 def rollout(config: ScenarioConfig, policy: Policy, seeds: Sequence[int],
-            max_worlds: int = 256) -> dict[str, np.ndarray]:
-    """Run one episode per seed on the batched core (``max_worlds`` at a time) and record it."""
+            max_worlds: int = 256, reward_relabel=None) -> dict[str, np.ndarray]:
+    """Run one episode per seed on the batched core (``max_worlds`` at a time) and record it.
+
+    ``reward_relabel`` (MAISAC's hook: ``before_step(core)``, then ``(core, out) → rewards``)
+    replaces the recorded rewards by a designed reward's; the reward terms stay built-in."""
     chunks = [list(seeds[i:i + max_worlds]) for i in range(0, len(seeds), max_worlds)]
-    parts = [_rollout_chunk(config, policy, chunk) for chunk in chunks]
+    parts = [_rollout_chunk(config, policy, chunk, reward_relabel) for chunk in chunks]
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
 
@@ -117,7 +120,8 @@ def _empty_episodes(E: int, T: int, N: int, D: int, terms_known: bool) -> dict[s
     }
 
 
-def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int]):
+def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int],
+                   reward_relabel=None):
     E, T, N = len(seeds), config.max_steps, config.n_auvs
     core = NodeRepairCore(config, batch_size=E)
     observations = core.reset(seeds)
@@ -132,10 +136,14 @@ def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int]):
     running = np.ones(E, dtype=bool)
     for t in range(T):
         actions = np.clip(policy.act(observations), -1.0, 1.0)
+        if reward_relabel is not None:
+            reward_relabel.before_step(core)
         step = core.step(actions)
+        rewards = step.rewards if reward_relabel is None else np.asarray(
+            reward_relabel(core, step), dtype=np.float64).reshape(step.rewards.shape)
         live = np.flatnonzero(running)
         out["actions"][live, t] = actions[live]
-        out["rewards"][live, t] = step.rewards[live]
+        out["rewards"][live, t] = rewards[live]
         for name, key in zip(REWARD_TERMS, TERM_KEYS, strict=True):
             out[key][live, t] = step.reward_terms[name][live]
         out["observations"][live, t + 1] = step.observations[live]
@@ -219,8 +227,10 @@ def _pad_and_join(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int = 0,
-            max_worlds: int = 256) -> Dataset:
-    """Roll the expert of a MAISAC run out into a dataset of the named mixture."""
+            max_worlds: int = 256, reward_relabel=None, reward_name: str = "built-in"
+            ) -> Dataset:
+    """Roll the expert of a MAISAC run out into a dataset of the named mixture; with
+    ``reward_relabel`` the rewards are the designed reward ``reward_name``'s (see rollout)."""
     import torch
 
     from rl.maisac import ExpertPolicy, file_sha256, load_models
@@ -253,7 +263,7 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
                               "checkpoint": latest})
             continue
         policy, note = _source_policy(source, models, run_dir, info, seed)
-        parts.append(rollout(config, policy, seeds, max_worlds))
+        parts.append(rollout(config, policy, seeds, max_worlds, reward_relabel))
         described.append({"source": source, "episodes": count, **note})
     arrays = _pad_and_join(parts)
     reference_seeds = episode_seeds(seed + 1, min(episodes, 10))
@@ -263,6 +273,7 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
         "format": FORMAT,
         "version": VERSION,
         "mixture": mixture,
+        "reward": reward_name,
         "parts": described,
         "scenario_name": info["scenario"],
         "scenario_overrides": info["overrides"],

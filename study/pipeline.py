@@ -69,6 +69,9 @@ class StudyConfig(_Strict):
         default_factory=dict, description="scenario overrides applied to every scenario")
     stages: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="settings per stage: expert, dataset, maicql, bc, gail")
+    reward: str = Field(
+        "seed", description="the designed reward the expert trains with and the dataset "
+        "records: 'seed' (Eqs. 15-19) or a `python -m study design-reward` output folder")
 
     @field_validator("name")
     @classmethod
@@ -108,6 +111,12 @@ class StudyConfig(_Strict):
     def check(self) -> dict[str, ScenarioConfig]:
         """Everything that can fail before work starts: scenarios and stage settings."""
         scenarios = self.resolved_scenarios()
+        from study.reward_design import get_designed_reward
+
+        try:
+            get_designed_reward(self.reward)
+        except (KeyError, ValueError) as err:
+            raise ConfigError(f"reward = {self.reward!r}: {err.args[0]}") from None
         for stage, settings in self.stages.items():
             try:
                 spec = get_stage(stage)
@@ -195,6 +204,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
     study_dir = Path(runs_root) / config.name
     jobs: list[Job] = []
     stage_names = stages_for(config.methods)
+    reward_digest = _designed_reward_digest(config.reward)
     for scenario_name, scenario in scenarios.items():
         scenario_json = scenario.model_dump(mode="json")
         for seed in config.seeds:
@@ -205,13 +215,15 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                 spec = {"stage": stage, "settings": config.stages.get(stage, {}),
                         "scenario": scenario_json, "scenario_source": scenario_name,
                         "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
+                if spec_.uses_reward:  # the reward's source, not its name, decides
+                    spec["reward"] = reward_digest
                 key = f"{_slug(scenario_name)}-seed{seed}-{_digest(spec)}"
                 context = StageContext(
                     stage=stage, scenario=scenario, scenario_source=scenario_name,
                     overrides=dict(config.overrides), seed=seed,
                     settings=dict(config.stages.get(stage, {})),
                     inputs={n: j.out_dir for n, j in upstream.items()},
-                    out_dir=study_dir / stage / key)
+                    out_dir=study_dir / stage / key, reward=config.reward)
                 made[stage] = Job(key, stage, f"{stage} / {scenario_name} / seed {seed}",
                                   tuple(j.key for j in upstream.values()), context, spec)
                 jobs.append(made[stage])
@@ -229,6 +241,15 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                 jobs.append(Job(key, "evaluate", f"evaluate {method} / {scenario_name} / seed "
                                 f"{seed}", tuple(j.key for j in needs.values()), context, spec))
     return jobs
+
+
+def _designed_reward_digest(name: str) -> str:
+    from study.reward_design import get_designed_reward
+    from study.reward_design.designed import DEFAULT_DESIGNED_REWARD
+
+    if name == DEFAULT_DESIGNED_REWARD:
+        return DEFAULT_DESIGNED_REWARD  # the simulator's own reward; keeps default keys stable
+    return get_designed_reward(name).sha256
 
 
 # ------------------------------------------------------------------ running one job

@@ -72,6 +72,7 @@ class StageContext:
     settings: dict[str, Any]
     inputs: dict[str, Path]  # stage name → folder of a finished upstream stage
     out_dir: Path
+    reward: str = "seed"  # the designed reward (study.reward_design) of a stage that uses one
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ class StageSpec:
     run: Callable[[StageContext], None]
     check_settings: Callable[[dict[str, Any]], None] = field(default=lambda settings: None)
     description: str = ""
+    uses_reward: bool = False  # trains or records with the study's designed reward
 
 
 _METHODS: dict[str, MethodSpec] = {}
@@ -201,9 +203,11 @@ register_method(
 from study import stages  # noqa: E402  (the runners; they import rl/ only when they run)
 
 register_stage(StageSpec("expert", (), stages.train_expert, stages.check_expert_settings,
-                         "MAISAC: independent SAC per AUV in the simulator (the expert)"))
+                         "MAISAC: independent SAC per AUV in the simulator (the expert)",
+                         uses_reward=True))
 register_stage(StageSpec("dataset", ("expert",), stages.collect_dataset,
-                         stages.check_dataset_settings, "roll the expert out into a dataset"))
+                         stages.check_dataset_settings, "roll the expert out into a dataset",
+                         uses_reward=True))
 register_stage(StageSpec("maicql", ("dataset",), stages.train_offline("maicql"),
                          stages.check_offline_settings, "MAICQL (Eqs. 20-24) on the dataset"))
 register_stage(StageSpec("bc", ("dataset",), stages.train_offline("bc"),

@@ -49,16 +49,39 @@ def check_expert_settings(settings: dict[str, Any]) -> None:
     _expert_config("expert", settings)
 
 
+def reward_hook(context: StageContext):
+    """MAISAC's ``reward_relabel`` for the study's designed reward; None for the seed's
+    reward (Eqs. 15-19), which the simulator computes itself (identical to 1e-9, tested in
+    tests/test_reward_design.py). Generated code is checked and runs only in the sandbox."""
+    from study.reward_design import get_designed_reward
+    from study.reward_design.designed import DEFAULT_DESIGNED_REWARD
+
+    if context.reward == DEFAULT_DESIGNED_REWARD:
+        return None
+    from study.reward_design import checks, sandbox
+    from study.reward_design.training import CandidateRewardHook
+
+    reward = get_designed_reward(context.reward)
+    if reward.trusted:
+        function = sandbox.run_trusted(reward.source)
+    else:
+        checks.check_source(reward.source)
+        function = sandbox.SandboxedReward(reward.source)
+    return CandidateRewardHook(function, context.scenario)
+
+
 def train_expert(context: StageContext) -> None:
     from rl.maisac import MAISACTrainer
 
-    out = context.out_dir
+    out, hook = context.out_dir, reward_hook(context)
     if (out / "checkpoints" / "latest").exists():  # an interrupted run: continue it
-        MAISACTrainer.resume(out).train(progress=False)
+        trainer = MAISACTrainer.resume(out)
+        trainer.reward_relabel = hook  # hooks are not checkpointed
+        trainer.train(progress=False)
         return
     config = _expert_config("expert", context.settings, context.scenario_source,
                             context.overrides, context.seed)
-    MAISACTrainer(config, out).train(progress=False)
+    MAISACTrainer(config, out, reward_relabel=hook).train(progress=False)
 
 
 # ------------------------------------------------------------------ the dataset
@@ -84,7 +107,8 @@ def collect_dataset(context: StageContext) -> None:
     from rl.dataset import collect, save_dataset
 
     dataset = collect(context.inputs["expert"], context.settings.get("episodes", 50),
-                      context.settings.get("mixture", "expert"), seed=context.seed)
+                      context.settings.get("mixture", "expert"), seed=context.seed,
+                      reward_relabel=reward_hook(context), reward_name=context.reward)
     save_dataset(dataset, context.out_dir / DATASET_FILE)
 
 

@@ -248,3 +248,43 @@ def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path)
     next(runs.rglob("evaluate/random-*/done.json")).unlink()
     with pytest.raises(FileNotFoundError, match="has not finished"):
         write_report(runs / "tiny" / "manifest.json", tmp_path / "third")
+
+
+# ------------------------------------------------------------------ designed rewards
+
+
+def _constant_reward_folder(folder: Path) -> Path:
+    from study.reward_design import DesignedReward
+    from study.reward_design.designed import DESIGNED_REWARD_FILE
+
+    reward = DesignedReward("constant-one", "import numpy as np\n\n\ndef reward(state):\n"
+                            "    return np.ones_like(state['energy_j'])\n",
+                            "a test reward", "written by the test")
+    folder.mkdir(parents=True)
+    (folder / DESIGNED_REWARD_FILE).write_text(reward.to_json())
+    return folder
+
+
+def test_a_named_designed_reward_drives_the_expert_and_the_dataset(tmp_path):
+    from rl.dataset import load_dataset
+
+    folder = _constant_reward_folder(tmp_path / "design")
+    config = tiny_study("designed", methods=("MAICQL",), reward=str(folder))
+    default = {j.label: j.key for j in build_jobs(tiny_study("designed", methods=("MAICQL",)),
+                                                  tmp_path / "runs")}
+    jobs = build_jobs(config, tmp_path / "runs")
+    assert all(default[j.label] != j.key for j in jobs)  # the reward is in every key downstream
+    run_study(config, tmp_path / "runs", tmp_path / "reports", executor="serial",
+              progress=False)
+    dataset_job = next(j for j in jobs if j.stage == "dataset")
+    dataset = load_dataset(dataset_job.out_dir / "dataset.npz")
+    lengths = dataset.arrays["lengths"]
+    rewards = dataset.arrays["rewards"]
+    recorded = [rewards[e, :lengths[e]] for e in range(len(lengths))]
+    assert all((r == 1.0).all() for r in recorded)
+    assert dataset.metadata["reward"] == str(folder)
+
+
+def test_an_unknown_designed_reward_fails_at_load(tmp_path):
+    with pytest.raises(ConfigError, match="reward = 'nowhere'"):
+        tiny_study(reward="nowhere")
