@@ -9,8 +9,8 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 |-------------------|----------------------------------------------------------------------------|
 | Agents            | ``auv_0`` … ``auv_{N-1}`` (N = ``n_auvs``, 1-10; default 2)                |
 | Action space      | ``Box(-1, 1, (2,), float32)``, a commanded *ground* velocity; by default   |
-|                   | (``auv.action_mode="cartesian"``) ``(a0, a1)·v_max``, norm ≤ v_max;        |
-|                   | ``"polar"``: speed ``(a0+1)/2·(v_max−v_min)+v_min``, heading ``a1·π``      |
+|                   | (``auv.action_mode="polar"``) speed ``(a0+1)/2·(v_max−v_min)+v_min``,      |
+|                   | heading ``a1·π``; ``"cartesian"``: ``(a0, a1)·v_max``, norm ≤ v_max        |
 | Observation space | ``Box(-1, 1, (16 + 2(N−1),), float32)``, local to the AUV, see below       |
 | Reward            | R1 + R2 + R3 + R4 of Eqs. 15-18, terms in ``info["reward_terms"]``        |
 | Episode end       | terminated: no damaged node and no failure pending; truncated: time limit |
@@ -42,8 +42,8 @@ repaired and counted for that AUV.
 ``ScenarioConfig``; any keyword overrides a field (``n_auvs=4``, ``nodes__repair_time_s=10``,
 ``energy={"drag_law": "seed_literal"}``).
 
-**Version history.** v0: first release; the cartesian action mode became the default
-(``polar`` is the first release's mapping).
+**Version history.** v0: first release; ``auv.action_mode="cartesian"`` added (the default,
+``polar``, is the first release's mapping).
 """
 
 from __future__ import annotations
