@@ -40,6 +40,7 @@ from solvers.assignment import SolverProblem
 EPS = 1e-9  # budget tolerance inside the search (the TOP check uses 1e-6, as its README says)
 TIE_BREAK = 1e-6  # cost per unit length in the TOP: far below one unit of score
 EXPONENTS = np.array([0.5, 1.0, 1.0, 1.5, 2.0])  # repair rules tried, at random
+ORTOOLS_SAFEGUARD_S = 30.0  # time cap of a solution-limited OR-Tools run (never reached)
 RESTART_AFTER = 2000  # iterations without a new best before going back to the best
 TEMPERATURE_START, TEMPERATURE_END = 4.0, 0.05  # × the mean customer score
 
@@ -426,15 +427,19 @@ def solve_routing(
     workers: int | None = None,
     initial: list[list[int]] | None = None,
     ortools_seconds: float = 0.0,
+    ortools_solutions: int = 0,
 ) -> RoutingSolution:
     """Run the search for ``time_limit_s`` seconds in all (or exactly ``iterations`` per
     worker), starting from ``initial`` routes, or from OR-Tools routing given
-    ``ortools_seconds`` of the budget, or from a greedy construction. The search's compiled
-    code is loaded (or, the first time on a machine, compiled) before the clock starts."""
+    ``ortools_seconds`` of the budget (or until it has found ``ortools_solutions`` solutions:
+    reproducible), or from a greedy construction. The search's compiled code is loaded (or,
+    the first time on a machine, compiled) before the clock starts."""
     _ensure_compiled()
     started = time.perf_counter()
     problem = _reachable_only(problem)
-    if initial is None and ortools_seconds > 0 and len(problem.customers):
+    if initial is None and ortools_solutions > 0 and len(problem.customers):
+        initial = ortools_routes(problem, ORTOOLS_SAFEGUARD_S, solution_limit=ortools_solutions)
+    elif initial is None and ortools_seconds > 0 and len(problem.customers):
         initial = ortools_routes(problem, ortools_seconds)
     n_workers = workers or max(1, min(os.cpu_count() or 1, 4))
     searches = [_Search(problem, initial) for _ in range(n_workers)]
@@ -503,10 +508,13 @@ def _ensure_compiled() -> None:
     _Search(tiny, None).run(2, 1.0, 0.1, 0)
 
 
-def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[list[int]]:
+def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0,
+                   solution_limit: int | None = None) -> list[list[int]]:
     """A first solution from plain OR-Tools routing: optional customers as disjunctions
     penalised by their score, a travel dimension capped at each route's budget, guided local
-    search. Travel is scaled up and rounded *up* to integers, so its routes are feasible."""
+    search. Travel is scaled up and rounded *up* to integers, so its routes are feasible.
+    With ``solution_limit`` the search stops after that many solutions, so its result does not
+    depend on the machine's speed (``time_limit_s`` is then only a safeguard)."""
     from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
     n = problem.travel.shape[0]
@@ -541,6 +549,8 @@ def ortools_routes(problem: RoutingProblem, time_limit_s: float = 1.0) -> list[l
     params.local_search_metaheuristic = (
         routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH)
     params.time_limit.FromMilliseconds(max(int(time_limit_s * 1000), 1))
+    if solution_limit is not None:
+        params.solution_limit = int(solution_limit)
     solution = routing.SolveWithParameters(params)
     if solution is None:
         return [[] for _ in range(m)]

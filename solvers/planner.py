@@ -38,9 +38,17 @@ from study.ocean import CurrentField
 
 @dataclass(frozen=True)
 class PlanSettings:
+    """How hard the planner searches. By default by counts, not seconds — OR-Tools stops after
+    ``ortools_solutions`` solutions, the search after ``iterations`` — so a plan is a function
+    of the seed alone, not of the machine's load (the study's "one seed, one result").
+    ``iterations=None`` searches for ``time_limit_s`` instead, with ``ortools_seconds`` of it
+    for OR-Tools. 5000 iterations matched or beat 0.3 s of the timed search on the presets."""
+
     cruise_speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)  # m/s, tried in turn
-    time_limit_s: float = 0.3  # per cruise speed, OR-Tools warm start included
-    ortools_seconds: float = 0.1  # of which OR-Tools routing builds the first solution
+    iterations: int | None = 5000  # per cruise speed
+    ortools_solutions: int = 50  # OR-Tools solutions before its first plan is handed over
+    time_limit_s: float = 0.3  # per cruise speed, when iterations is None
+    ortools_seconds: float = 0.1  # of which OR-Tools builds the first solution
     workers: int = 1
     seed: int = 0
 
@@ -169,9 +177,15 @@ def plan_world(core: NodeRepairCore, world: int = 0,
     best: RepairPlan | None = None
     for speed in settings.cruise_speeds:
         model = planning_model(core, world, speed)
-        solution = solve_routing(model.problem, time_limit_s=settings.time_limit_s,
-                                 seed=settings.seed, workers=settings.workers,
-                                 ortools_seconds=settings.ortools_seconds)
+        if settings.iterations is not None:
+            solution = solve_routing(model.problem, time_limit_s=None,
+                                     iterations=settings.iterations, seed=settings.seed,
+                                     workers=settings.workers,
+                                     ortools_solutions=settings.ortools_solutions)
+        else:
+            solution = solve_routing(model.problem, time_limit_s=settings.time_limit_s,
+                                     seed=settings.seed, workers=settings.workers,
+                                     ortools_seconds=settings.ortools_seconds)
         routes = [[int(model.nodes[c]) for c in route] for route in solution.routes]
         repairs = sum(len(r) for r in solution.routes)
         energy = (repairs * model.score_per_repair - solution.objective) / max(model.omega_per_j,

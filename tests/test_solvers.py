@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -264,3 +265,22 @@ def test_cli_malformed_file_is_one_line_and_exit_2(tmp_path, capsys, command):
     assert solvers_main([command, str(path), "--json"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and str(path) in err and "\n" not in err
+
+
+def test_the_plan_is_a_function_of_the_seed_not_of_the_clock(monkeypatch):
+    """By default the planner counts solutions and iterations, not seconds: a clock that runs
+    a hundred times faster (a loaded machine) changes nothing."""
+    from solvers.planner import plan_world
+    from study.config import load_scenario
+    from study.core import NodeRepairCore
+    from study.evaluate import episode_seeds
+
+    config = load_scenario("turbulent", max_steps=200)
+    seeds = episode_seeds(3, 2)
+    first = evaluate(config, PlanFollower(config, seed=3), seeds)
+    real_clock = time.perf_counter
+    monkeypatch.setattr(time, "perf_counter", lambda: 100.0 * real_clock())
+    assert evaluate(config, PlanFollower(config, seed=3), seeds) == first
+    core = NodeRepairCore(config, 1)
+    core.reset(seeds[:1])
+    assert plan_world(core, 0) == plan_world(core, 0)
