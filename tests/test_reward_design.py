@@ -64,6 +64,17 @@ def test_seed_designed_reward_reproduces_the_builtin_reward(preset):
                                        rtol=1e-12, atol=1e-9)
 
 
+def test_light_energy_reward_is_the_seed_reward_with_a_tenth_of_the_energy_weight():
+    """It equals the simulator's reward under reward.energy_weight = 0.2, term for term."""
+    config = load_scenario("turbulent", n_nodes=10, max_steps=200,
+                           **{"reward.energy_weight": 0.2})
+    rollout = record_rollout(config, GreedyController(config), [3, 4])
+    light = get_designed_reward("seed-light-energy")
+    assert light.trusted and light.source != get_designed_reward("seed").source
+    np.testing.assert_allclose(run_trusted(light.source)(rollout.state), rollout.rewards,
+                               rtol=1e-12, atol=1e-9)
+
+
 def test_seed_reward_includes_the_terminal_level_bonus():
     config = load_scenario("calm", n_auvs=2, n_nodes=4, max_steps=400,
                            **{"nodes.failure_rate_per_s": 0.0})

@@ -126,3 +126,17 @@ register_designed_reward(DesignedReward(
     origin="built-in: the seed paper's Eqs. 15-19 with this project's readings",
     trusted=True,
 ))
+
+# The seed's reward with a tenth of its energy weight. Under the seed's weight a repair is worth
+# less, once discounted, than the energy of flying to it, so SAC learns to stand still
+# (docs/model.md, "Why the expert needs a lighter energy weight"); the study presets train with
+# this one. Evaluation and Table I keep the simulator's own reward either way.
+LIGHT_ENERGY_REWARD = "seed-light-energy"
+register_designed_reward(DesignedReward(
+    name=LIGHT_ENERGY_REWARD,
+    source=SEED_REWARD_SOURCE.replace("ENERGY_WEIGHT = 2.0", "ENERGY_WEIGHT = 0.2"),
+    description="Eqs. 15-19 with the energy weight 0.2 instead of the seed's 2",
+    origin="built-in: the seed paper's Eqs. 15-19, energy weight lowered after measuring "
+           "(docs/model.md)",
+    trusted=True,
+))
