@@ -30,8 +30,8 @@ TINY_STAGES = {
 
 def tiny_study(name: str = "tiny", **fields):
     settings = {"name": name, "scenarios": ("calm",), "seeds": (0,), "episodes": 2,
-                "methods": ("MAICQL", "MAISAC", "BC", "OR-Tools plan", "greedy controller", "random",
-                            "bound"),
+                "methods": ("MAICQL", "MAISAC", "BC", "OR-Tools plan", "greedy controller",
+                            "random", "bound"),
                 "overrides": {"max_steps": 30}, "stages": TINY_STAGES, **fields}
     return load_study(None, **settings)
 
@@ -146,7 +146,7 @@ def test_rerunning_skips_finished_jobs(finished):
 
 
 def test_changing_one_method_reruns_only_what_depends_on_it(finished, tmp_path):
-    config, root, _ = finished
+    _, root, _ = finished
     runs = tmp_path / "runs"
     shutil.copytree(root / "runs", runs)
     before = done_times(runs)
@@ -239,7 +239,7 @@ def test_report_has_the_tables_figures_and_provenance(finished):
 def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path):
     from study.report import write_report
 
-    config, root, _ = finished
+    _, root, _ = finished
     runs = tmp_path / "runs"
     shutil.copytree(root / "runs", runs)
     write_report(runs / "tiny" / "manifest.json", tmp_path / "again")

@@ -129,8 +129,8 @@ register_designed_reward(DesignedReward(
 
 # The seed's reward with a tenth of its energy weight. Under the seed's weight a repair is worth
 # less, once discounted, than the energy of flying to it, so SAC learns to stand still
-# (docs/model.md, "Why the expert trains with a lighter energy weight"); the study presets train with
-# this one. Evaluation and Table I keep the simulator's own reward either way.
+# (docs/model.md, "Why the expert trains with a lighter energy weight"); the study presets
+# train with this one. Evaluation and Table I keep the simulator's own reward either way.
 LIGHT_ENERGY_REWARD = "seed-light-energy"
 register_designed_reward(DesignedReward(
     name=LIGHT_ENERGY_REWARD,
