@@ -323,8 +323,11 @@ class StudyError(RuntimeError):
 def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) -> Path:
     """``runs/<study>/manifest.json``: the study config and every job's folder, for the report."""
     study_dir = Path(runs_root) / config.name
+    from study.report import git_commit
+
     manifest = {
         "study": config.model_dump(mode="json"),
+        "git_commit": git_commit(),  # the code the jobs of this run ran with
         "scenarios": {name: scenario_to_toml(s) for name, s in config.resolved_scenarios().items()},
         "jobs": [{"key": j.key, "stage": j.stage, "label": j.label,
                   "folder": str(j.out_dir.relative_to(study_dir)),

@@ -165,6 +165,7 @@ class StudyRuns:
     episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]]
     evaluate_dirs: dict[tuple[str, str, int], Path]
     stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
+    git_commit: str  # the code the study ran with
 
 
 def read_runs(manifest_path: Path) -> StudyRuns:
@@ -187,7 +188,7 @@ def read_runs(manifest_path: Path) -> StudyRuns:
         else:
             stage_dirs[(job["stage"], job["scenario"], job["seed"])] = folder
     return StudyRuns(study_dir, manifest["study"], manifest["scenarios"], dict(episodes),
-                     evaluate_dirs, stage_dirs)
+                     evaluate_dirs, stage_dirs, manifest.get("git_commit", "unknown"))
 
 
 def _read_csv(path: Path) -> list[dict[str, float]]:
@@ -251,7 +252,8 @@ def per_seed_rows(runs: StudyRuns) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------ the report
 
 
-def _git_commit() -> str:
+def git_commit() -> str:
+    """The short commit of this checkout, flagged when code (not reports) has changed."""
     try:
         out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, timeout=5, cwd=Path(__file__).parent)
@@ -462,7 +464,8 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             "file); every job's own config: `job.json` in its folder under "
             f"`runs/{config['name']}/`.",
             "Per-episode results: `episodes.csv`; per-seed results: `results.csv`.",
-            f"Code: git commit {_git_commit()}.",
+            f"Code: git commit {runs.git_commit} when the study ran; the report was written "
+            f"at {git_commit()}.",
             f"Packages: {_versions()}.",
         )),
     ]
