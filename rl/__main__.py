@@ -104,7 +104,10 @@ def _train_offline(args: argparse.Namespace) -> int:
             raise ConfigError(f"--eval-every must be >= 0, got {args.eval_every}")
         if (out / "checkpoint.pt").exists():
             raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+        if args.offline_reward_scale is not None and not args.offline_reward_scale > 0:
+            raise ConfigError(f"--reward-scale must be > 0, got {args.offline_reward_scale}")
         fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
+                  "reward_scale": args.offline_reward_scale,
                   "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
                   "n_action_samples": args.n_action_samples, "precision": args.precision,
                   "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
@@ -235,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                      help="gradient steps between evaluations (0, the default: only at the end)")
     off.add_argument("--eval-episodes", type=int, default=None, help="default 10")
     off.add_argument("--checkpoint-every", type=int, default=None, help="default 5000")
+    off.add_argument("--reward-scale", dest="offline_reward_scale", type=float, default=None,
+                     help="rewards × this for the learner (default 1; evaluations unscaled)")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")

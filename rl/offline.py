@@ -239,6 +239,7 @@ class OfflineConfig:
     eval_every: int = 0  # gradient steps between evaluations; 0: only at the end
     eval_episodes: int = 10
     checkpoint_every: int = 5_000
+    reward_scale: float = 1.0  # rewards × this as the learner sees them (evaluations: true reward)
     source: dict[str, Any] = field(default_factory=dict)  # what was trained on, for the record
 
 
@@ -307,8 +308,10 @@ class OfflineTrainer:
         with Progress(config.steps, config.algo.upper(), unit="step", enabled=progress,
                       start_at=self.step_done) as bar:
             while self.step_done < config.steps:
-                stats = self.learner.update(self.data.sample(config.batch_size,
-                                                             self.batches))
+                batch = self.data.sample(config.batch_size, self.batches)
+                if config.reward_scale != 1.0:  # Q-values of order 1 whatever the reward's units
+                    batch["rewards"] = batch["rewards"] * config.reward_scale
+                stats = self.learner.update(batch)
                 self.step_done += 1
                 bar.advance()
                 if self.step_done % 100 == 0:

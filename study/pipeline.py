@@ -325,9 +325,16 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
     study_dir = Path(runs_root) / config.name
     from study.report import git_commit
 
+    path = study_dir / "manifest.json"
+    commits = []  # every commit this study's jobs ran at, oldest first (a study may resume)
+    if path.exists():
+        earlier = json.loads(path.read_text(encoding="utf-8"))
+        commits = earlier.get("git_commits") or [earlier.get("git_commit", "unknown")]
+    if not commits or commits[-1] != git_commit():
+        commits.append(git_commit())
     manifest = {
         "study": config.model_dump(mode="json"),
-        "git_commit": git_commit(),  # the code the jobs of this run ran with
+        "git_commits": commits,
         "scenarios": {name: scenario_to_toml(s) for name, s in config.resolved_scenarios().items()},
         "jobs": [{"key": j.key, "stage": j.stage, "label": j.label,
                   "folder": str(j.out_dir.relative_to(study_dir)),
@@ -335,7 +342,6 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
                   "scenario": j.spec["scenario_source"],
                   "seed": j.context.seed} for j in jobs],
     }
-    path = study_dir / "manifest.json"
     write_text_atomic(path, json.dumps(manifest, indent=2))
     write_text_atomic(study_dir / "study.toml", _to_toml(config.model_dump(mode="json")))
     return path

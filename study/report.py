@@ -165,7 +165,7 @@ class StudyRuns:
     episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]]
     evaluate_dirs: dict[tuple[str, str, int], Path]
     stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
-    git_commit: str  # the code the study ran with
+    git_commit: str  # the code the study's jobs ran with ("A, then B" when resumed)
 
 
 def read_runs(manifest_path: Path) -> StudyRuns:
@@ -187,8 +187,9 @@ def read_runs(manifest_path: Path) -> StudyRuns:
             evaluate_dirs[(job["method"], job["scenario"], job["seed"])] = folder
         else:
             stage_dirs[(job["stage"], job["scenario"], job["seed"])] = folder
+    commits = manifest.get("git_commits") or [manifest.get("git_commit", "unknown")]
     return StudyRuns(study_dir, manifest["study"], manifest["scenarios"], dict(episodes),
-                     evaluate_dirs, stage_dirs, manifest.get("git_commit", "unknown"))
+                     evaluate_dirs, stage_dirs, ", then ".join(commits))
 
 
 def _read_csv(path: Path) -> list[dict[str, float]]:

@@ -126,7 +126,10 @@ def check_offline_settings(settings: dict[str, Any]) -> None:
         raise ConfigError(f"stages: unknown offline setting '{unknown[0]}' (known: "
                           f"{', '.join(known)})")
     for key, value in settings.items():
-        if key == "precision":
+        if key == "reward_scale":
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise ConfigError(f"stages: reward_scale must be a number > 0, got {value!r}")
+        elif key == "precision":
             if value not in ("fp32", "bf16"):
                 raise ConfigError(f"stages: precision must be fp32 or bf16, got {value!r}")
         elif key == "hidden":

@@ -180,3 +180,25 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(minari_root, tmp_path)
     mine = torch.load(out / "learner.pt", weights_only=False)["actor"]
     theirs = torch.load(tmp_path / "straight" / "learner.pt", weights_only=False)["actor"]
     assert all(torch.equal(mine[k], theirs[k]) for k in mine)
+
+
+def test_reward_scale_scales_only_what_the_learner_sees(project_dataset, tmp_path):
+    """Same batches, rewards × 0.01 for the learner; the data and evaluations stay unscaled."""
+    seen: dict[float, list[torch.Tensor]] = {}
+    for scale in (1.0, 0.01):
+        config = OfflineConfig(algo="bc", steps=3, batch_size=8, hidden=(8,), eval_episodes=1,
+                               reward_scale=scale)
+        trainer = build(config, tmp_path / str(scale), dataset=str(project_dataset))
+        update = trainer.learner.update
+        seen[scale] = []
+
+        def recording(batch, update=update, log=seen[scale]):
+            log.append(batch["rewards"].clone())
+            return update(batch)
+
+        trainer.learner.update = recording
+        trainer.train(progress=False)
+    assert any(r.abs().sum() > 0 for r in seen[1.0])
+    for plain, scaled in zip(seen[1.0], seen[0.01], strict=True):
+        torch.testing.assert_close(scaled, plain * 0.01)
+    assert trainer.data.rewards.abs().sum() > 0  # the data itself is untouched
