@@ -80,8 +80,7 @@ class MAICQL:
 
     def _sample_repeated(self, obs: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """K policy samples per state: actions [N, B·K, A], log π [N, B·K]."""
-        repeated = obs.repeat_interleave(k, dim=1)
-        return self.actor.sample(repeated, self._normal(repeated.shape[1], self.act_dim))
+        return self.actor.sample_many(obs, self._normal(obs.shape[1] * k, self.act_dim))
 
     # ---------------------------------------------------------------------------- update
 

@@ -88,7 +88,20 @@ class TanhGaussianActor(nn.Module):
 
     def sample(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Actions [N, B, A] and log π(a|s) [N, B] for the given standard-normal ``noise``."""
+        return self._squashed(*self.distribution(obs), noise)
+
+    def sample_many(self, obs: torch.Tensor, noise: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """K samples per state: ``noise`` [N, B·K, A] → actions [N, B·K, A], log π [N, B·K]
+        (state b's samples at rows b·K … b·K + K − 1). The networks run once per state, not
+        once per sample: the same numbers as ``sample`` on K-fold repeated states."""
+        k = noise.shape[1] // obs.shape[1]
         mean, log_std = self.distribution(obs)
+        return self._squashed(mean.repeat_interleave(k, dim=1),
+                              log_std.repeat_interleave(k, dim=1), noise)
+
+    def _squashed(self, mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
         pre_tanh = mean + log_std.exp() * noise
         action = torch.tanh(pre_tanh)
         # log N(u; μ, σ) − Σ log(1 − tanh²u), the latter in its stable softplus form.

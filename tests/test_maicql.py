@@ -95,3 +95,15 @@ def test_state_dict_round_trip_continues_identically():
     stats_a = a.update(random_batch(2, 1))
     stats_b = b.update(random_batch(2, 1))
     assert all(math.isclose(stats_a[k], stats_b[k], rel_tol=1e-6) for k in stats_a)
+
+
+def test_many_samples_per_state_equal_samples_of_repeated_states():
+    """The CQL candidates run the actor once per state: the same actions and log-densities
+    as sampling K-fold repeated states."""
+    actor = TanhGaussianActor(3, 5, 2, (16, 16), agent_generators([1, 2, 3]))
+    obs = torch.randn(3, 7, 5, generator=torch.Generator().manual_seed(0))
+    noise = torch.randn(3, 7 * 4, 2, generator=torch.Generator().manual_seed(1))
+    many = actor.sample_many(obs, noise)
+    repeated = actor.sample(obs.repeat_interleave(4, dim=1), noise)
+    for a, b in zip(many, repeated, strict=True):
+        torch.testing.assert_close(a, b)
