@@ -159,13 +159,15 @@ def run_graph(jobs: Sequence[Any], backend: Backend, function: Callable[[Any], A
 
     with Progress(len(jobs), label, enabled=progress) as bar:
         while waiting or running:
+            busy = {job.key for job in running.values()}
             for key, job in list(waiting.items()):
                 if any(n in failed or n in skipped for n in job.needs):
                     skipped.add(key)
                     del waiting[key]
                     bar.advance(note=note())
-                elif not any(n in waiting or n in _running_keys(running) for n in job.needs):
+                elif not any(n in waiting or n in busy for n in job.needs):
                     running[backend.submit(function, job)] = job
+                    busy.add(key)
                     del waiting[key]
             if not running:
                 break
@@ -177,6 +179,3 @@ def run_graph(jobs: Sequence[Any], backend: Backend, function: Callable[[Any], A
                 bar.advance(note=note())
     return failed
 
-
-def _running_keys(running: dict[Any, Any]) -> set[str]:
-    return {job.key for job in running.values()}

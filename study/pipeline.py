@@ -20,7 +20,6 @@ jobs wrote; it never re-runs anything.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import re
@@ -194,7 +193,8 @@ def _digest(spec: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def _slug(text: str) -> str:
+def slug(text: str) -> str:
+    """A folder-name form of a method or scenario name: 'OR-Tools plan' → 'or-tools-plan'."""
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
 
 
@@ -217,7 +217,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                         "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
                 if spec_.uses_reward:  # the reward's source, not its name, decides
                     spec["reward"] = reward_digest
-                key = f"{_slug(scenario_name)}-seed{seed}-{_digest(spec)}"
+                key = f"{slug(scenario_name)}-seed{seed}-{_digest(spec)}"
                 context = StageContext(
                     stage=stage, scenario=scenario, scenario_source=scenario_name,
                     overrides=dict(config.overrides), seed=seed,
@@ -234,7 +234,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                         "scenario_source": scenario_name, "seed": seed,
                         "episodes": config.episodes, "recorded": recorded,
                         "inputs": {n: j.key for n, j in needs.items()}}
-                key = f"{_slug(method)}-{_slug(scenario_name)}-seed{seed}-{_digest(spec)}"
+                key = f"{slug(method)}-{slug(scenario_name)}-seed{seed}-{_digest(spec)}"
                 context = EvaluationContext(method, scenario, seed, config.episodes, recorded,
                                             {n: j.out_dir for n, j in needs.items()},
                                             study_dir / "evaluate" / key)
@@ -335,7 +335,9 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
     manifest = {
         "study": config.model_dump(mode="json"),
         "git_commits": commits,
-        "scenarios": {name: scenario_to_toml(s) for name, s in config.resolved_scenarios().items()},
+        # the scenarios exactly as the jobs got them (resolved once, in build_jobs)
+        "scenarios": {j.spec["scenario_source"]: scenario_to_toml(j.context.scenario)
+                      for j in jobs},
         "jobs": [{"key": j.key, "stage": j.stage, "label": j.label,
                   "folder": str(j.out_dir.relative_to(study_dir)),
                   "method": getattr(j.context, "method", None),
@@ -370,8 +372,3 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
                              f"are kept in {Path(runs_root) / config.name}, details in "
                              f"{first.out_dir / 'error.txt'}")
     return write_report(manifest, Path(reports_root) / config.name)
-
-
-def read_episodes(path: Path) -> list[dict[str, float]]:
-    with Path(path).open(newline="", encoding="utf-8") as handle:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]

@@ -32,6 +32,7 @@ import numpy as np
 from study.config import load_scenario
 from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
+from study.pipeline import EPISODE_COLUMNS, slug
 from study.stats import bootstrap_iqm
 
 RESULT_COLUMNS = ("method", "scenario", "seed", *METRIC_NAMES, "episodes")
@@ -181,9 +182,8 @@ def read_runs(manifest_path: Path) -> StudyRuns:
         if not (folder / "done.json").exists():
             raise FileNotFoundError(f"{folder}: job '{job['label']}' has not finished")
         if job["stage"] == "evaluate":
-            with (folder / "episodes.csv").open(newline="", encoding="utf-8") as handle:
-                rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
-            episodes[(job["method"], job["scenario"])][job["seed"]] = rows
+            episodes[(job["method"], job["scenario"])][job["seed"]] = _read_csv(
+                folder / "episodes.csv")
             evaluate_dirs[(job["method"], job["scenario"], job["seed"])] = folder
         else:
             stage_dirs[(job["stage"], job["scenario"], job["seed"])] = folder
@@ -367,8 +367,7 @@ def _copy_recordings(runs: StudyRuns, out_dir: Path) -> list[str]:
     copied = []
     for (method, scenario, _seed), folder in sorted(runs.evaluate_dirs.items()):
         for rrd in sorted(folder.glob("episode*.rrd")):
-            name = f"{re.sub(r'[^A-Za-z0-9]+', '-', method).strip('-').lower()}_{scenario}_" \
-                   f"{rrd.stem}.rrd"
+            name = f"{slug(method)}_{scenario}_{rrd.stem}.rrd"
             target.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(rrd, target / name)
             copied.append(f"recordings/{name}")
@@ -392,8 +391,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
                     for (m, s), per_seed in runs.episodes.items()
                     for seed in sorted(per_seed) for e in per_seed[seed]]
     write_text_atomic(out_dir / "episodes.csv", csv_text(
-        episode_rows, ("method", "scenario", "seed", "episode", "episode_seed", *METRIC_NAMES,
-                       "steps")))
+        episode_rows, ("method", "scenario", "seed", *EPISODE_COLUMNS)))
     shutil.copyfile(runs.study_dir / "study.toml", out_dir / "study.toml")
     for name, text in runs.scenario_toml.items():
         write_text_atomic(out_dir / "scenarios" / f"{name}.toml", text)
@@ -442,12 +440,10 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     curves = [b for s in scenarios for b in _learning_curves(runs, s, figures)]
     if curves:
         blocks += [Heading(2, "Fig. 4: learning curves"), *curves]
-    for scenario, label in zip(scenarios, ("fig5", "fig6", *(f"fig{i}" for i in range(7, 99))),
-                               strict=False):
-        pictures = _trajectories(runs, scenario, out_dir, label)
+    for number, scenario in enumerate(scenarios, start=5):  # the seed's Figs. 5 and 6
+        pictures = _trajectories(runs, scenario, out_dir, f"fig{number}")
         if pictures:
-            blocks += [Heading(2, f"{label.replace('fig', 'Fig. ')}: trajectories, "
-                                  f"`{scenario}`"), *pictures]
+            blocks += [Heading(2, f"Fig. {number}: trajectories, `{scenario}`"), *pictures]
     blocks += _solver_comparison(runs, table, scenarios)
     recordings = _copy_recordings(runs, out_dir)
     if recordings:
