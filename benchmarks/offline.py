@@ -3,7 +3,8 @@
 Both train on the same dataset (agent 0's transitions of 20 node-repair episodes of the scripted
 controller, observations 18, actions 2) with the same sizes: 2×256 hidden layers, batch 256,
 10 sampled actions. The peer runs in its own virtualenv (``D3RLPY_PYTHON``, which the nox
-session prepares); the two are measured alternately. Printed: gradient steps/s of d3rlpy CQL,
+session prepares); every contestant is timed once per round, the rounds alternate, and the
+medians are printed with their ranges. Printed: gradient steps/s of d3rlpy CQL,
 MAICQL fp32 and MAICQL bf16 (CPU autocast) per agent, and their ratios; N = 4 batched agents
 against 4 separate single-agent learners; the FLOP/s each MAICQL step achieves (counted by
 torch's FLOP counter) against this machine's measured matmul peak in the same precision.
@@ -115,39 +116,48 @@ def _peer_rate(python: str, path: Path, steps: int) -> float:
     return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
 
 
+def _spread(rates: list[float]) -> str:
+    return f"median of {len(rates)}, range {min(rates):.2f}-{max(rates):.2f}"
+
+
 def run(quick: bool = False) -> None:
     steps = 20 if quick else 60
-    rounds = 2 if quick else 3
+    rounds = 2 if quick else 5
     python = os.environ.get("D3RLPY_PYTHON")
     arrays = _dataset()
-    peer, fp32, bf16 = [], [], []
+    peer, fp32, bf16, batched, separate = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "dataset.npz"
         np.savez(path, **arrays)
-        for _ in range(rounds):  # alternate so that machine noise hits all alike
+        # Every contestant once per round, in turn, so that the machine's slow spells (a
+        # shared 2-core machine drifts by ±20% over a minute) hit all of them alike; medians.
+        for _ in range(rounds):
             if python:
                 peer.append(_peer_rate(python, path, steps))
             fp32.append(_maicql_rate(arrays, 1, "fp32", steps))
             bf16.append(_maicql_rate(arrays, 1, "bf16", steps))
+            batched.append(_maicql_rate(arrays, 4, "fp32", steps // 2) * 4)
+            separate.append(_separate_rate(arrays, 4, steps // 2))
     fp32_rate, bf16_rate = statistics.median(fp32), statistics.median(bf16)
     print(f"== Offline gradient steps/s per agent (2×256, batch {BATCH}, 10 action samples, "
-          f"{len(arrays['rewards'])} transitions) ==")
+          f"{len(arrays['rewards'])} transitions; {rounds} alternating rounds) ==")
     if peer:
         peer_rate = statistics.median(peer)
-        print(f"  d3rlpy 2.8.1 CQL (defaults)      {peer_rate:8.2f}")
+        print(f"  d3rlpy 2.8.1 CQL (defaults)      {peer_rate:8.2f}   ({_spread(peer)})")
         fp32_ratio, bf16_ratio = fp32_rate / peer_rate, bf16_rate / peer_rate
         print(f"  MAICQL fp32                      {fp32_rate:8.2f}   ratio {fp32_ratio:5.2f}x"
-              f"   (target >= 1x: {'met' if fp32_ratio >= 1 else 'NOT met'})")
+              f"   (target >= 1x: {'met' if fp32_ratio >= 1 else 'NOT met'}; {_spread(fp32)})")
         print(f"  MAICQL bf16 autocast             {bf16_rate:8.2f}   ratio {bf16_ratio:5.2f}x"
-              f"   (target >= 2x: {'met' if bf16_ratio >= 2 else 'NOT met'})")
+              f"   (target >= 2x: {'met' if bf16_ratio >= 2 else 'NOT met'}; {_spread(bf16)})")
     else:
         print("  d3rlpy peer skipped: set D3RLPY_PYTHON (the nox session does)")
         print(f"  MAICQL fp32 {fp32_rate:8.2f}, bf16 {bf16_rate:8.2f}")
-    batched = _maicql_rate(arrays, 4, "fp32", steps // 2) * 4
-    separate = _separate_rate(arrays, 4, steps // 2)
+    batched_rate, separate_rate = statistics.median(batched), statistics.median(separate)
+    ratio = batched_rate / separate_rate
     print("== N = 4 agents, fp32: batched vs four separate learners (agent-steps/s) ==")
-    print(f"  batched {batched:8.2f}   separate {separate:8.2f}   ratio {batched / separate:5.2f}x"
-          f"   (target >= 1.2x: {'met' if batched >= 1.2 * separate else 'NOT met'})")
+    print(f"  batched {batched_rate:8.2f} ({_spread(batched)})")
+    print(f"  separate {separate_rate:7.2f} ({_spread(separate)})")
+    print(f"  ratio {ratio:5.2f}x   (target >= 1.2x: {'met' if ratio >= 1.2 else 'NOT met'})")
     print("== Arithmetic: achieved FLOP/s of a MAICQL step vs this machine's matmul peak ==")
     for name, rate, dtype in (("fp32", fp32_rate, torch.float32),
                               ("bf16", bf16_rate, torch.bfloat16)):

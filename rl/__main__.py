@@ -106,8 +106,13 @@ def _train_offline(args: argparse.Namespace) -> int:
             raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
         if args.offline_reward_scale is not None and not args.offline_reward_scale > 0:
             raise ConfigError(f"--reward-scale must be > 0, got {args.offline_reward_scale}")
+        if args.cql_weight is not None and not args.cql_weight >= 0:
+            raise ConfigError(f"--cql-weight must be >= 0, got {args.cql_weight}")
+        if args.actor_lr is not None and not args.actor_lr > 0:
+            raise ConfigError(f"--actor-lr must be > 0, got {args.actor_lr}")
         fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
-                  "reward_scale": args.offline_reward_scale,
+                  "reward_scale": args.offline_reward_scale, "cql_weight": args.cql_weight,
+                  "actor_lr": args.actor_lr,
                   "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
                   "n_action_samples": args.n_action_samples, "precision": args.precision,
                   "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
@@ -240,6 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     off.add_argument("--checkpoint-every", type=int, default=None, help="default 5000")
     off.add_argument("--reward-scale", dest="offline_reward_scale", type=float, default=None,
                      help="rewards × this for the learner (default 1; evaluations unscaled)")
+    off.add_argument("--cql-weight", type=float, default=None,
+                     help="MAICQL's conservative weight α of Eqs. 20-21 (default 5)")
+    off.add_argument("--actor-lr", type=float, default=None,
+                     help="MAICQL's policy learning rate (default 1e-4)")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")

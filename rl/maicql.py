@@ -96,34 +96,33 @@ class MAICQL:
         bf16 = cfg.precision == "bf16"
 
         def autocast() -> torch.autocast:
+            # One autocast region per optimiser step: within it each weight is cast to bf16
+            # once (autocast caches the casts of leaf parameters) however often it is used.
             return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
 
-        # Bellman target y (no gradient).
-        with torch.no_grad(), autocast():
-            next_act, next_logp = self.actor.sample(next_obs, self._normal(b, self.act_dim))
-            target_q = torch.min(*self.critic_target(next_obs, next_act))
-            y = reward + cfg.gamma * (1.0 - done) * (target_q - alpha * next_logp)
-
-        # Eqs. 20-21: Bellman error plus the conservative gap, for both critics.
         with autocast():
-            q1, q2 = self.critic(obs, act)
-        q1, q2, y = q1.float(), q2.float(), y.float()
-        bellman = 0.5 * ((q1 - y) ** 2).mean(dim=1) + 0.5 * ((q2 - y) ** 2).mean(dim=1)
-        obs_k = obs.repeat_interleave(k, dim=1)
-        uniform = self._uniform(b * k, self.act_dim)
-        uniform_logp = self.act_dim * math.log(0.5)
-        with torch.no_grad(), autocast():
-            pi_act, pi_logp = self._sample_repeated(obs, k)
-            next_pi_act, next_pi_logp = self._sample_repeated(next_obs, k)
-        candidates: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
-        for actions, log_density in ((uniform, uniform_logp), (pi_act, pi_logp.float()),
-                                     (next_pi_act, next_pi_logp.float())):
-            with autocast():
-                q_both = self.critic(obs_k, actions)
-            for critic_index, q in enumerate(q_both):
-                candidates[critic_index].append((q.float() - log_density).view(n, b, k))
-        gaps = [(torch.logsumexp(torch.cat(c, dim=2), dim=2) - q_data).mean(dim=1)
-                for c, q_data in zip(candidates, (q1, q2), strict=True)]
+            # Bellman target y (no gradient).
+            with torch.no_grad():
+                next_act, next_logp = self.actor.sample(next_obs, self._normal(b, self.act_dim))
+                target_q = torch.min(*self.critic_target(next_obs, next_act))
+                y = (reward + cfg.gamma * (1.0 - done) * (target_q - alpha * next_logp)).float()
+
+            # Eqs. 20-21: Bellman error plus the conservative gap, for both critics.
+            q1, q2 = (q.float() for q in self.critic(obs, act))
+            bellman = 0.5 * ((q1 - y) ** 2).mean(dim=1) + 0.5 * ((q2 - y) ** 2).mean(dim=1)
+            obs_k = obs.repeat_interleave(k, dim=1)
+            uniform = self._uniform(b * k, self.act_dim)
+            uniform_logp = self.act_dim * math.log(0.5)
+            with torch.no_grad():
+                pi_act, pi_logp = self._sample_repeated(obs, k)
+                next_pi_act, next_pi_logp = self._sample_repeated(next_obs, k)
+            candidates: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
+            for actions, log_density in ((uniform, uniform_logp), (pi_act, pi_logp.float()),
+                                         (next_pi_act, next_pi_logp.float())):
+                for critic_index, q in enumerate(self.critic(obs_k, actions)):
+                    candidates[critic_index].append((q.float() - log_density).view(n, b, k))
+            gaps = [(torch.logsumexp(torch.cat(c, dim=2), dim=2) - q_data).mean(dim=1)
+                    for c, q_data in zip(candidates, (q1, q2), strict=True)]
         conservative = cfg.cql_weight * (gaps[0] + gaps[1])
         critic_loss = (bellman + conservative).sum()  # per-agent means, summed over agents
         self.critic_optimizer.zero_grad(set_to_none=True)

@@ -240,6 +240,8 @@ class OfflineConfig:
     eval_episodes: int = 10
     checkpoint_every: int = 5_000
     reward_scale: float = 1.0  # rewards × this as the learner sees them (evaluations: true reward)
+    cql_weight: float = MAICQLConfig.cql_weight  # MAICQL's conservative weight α (Eqs. 20-21)
+    actor_lr: float = MAICQLConfig.actor_lr  # MAICQL's policy learning rate
     source: dict[str, Any] = field(default_factory=dict)  # what was trained on, for the record
 
 
@@ -251,7 +253,8 @@ def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: in
     if config.algo == "maicql":
         return MAICQL(n_agents, obs_dim, act_dim, seeds,
                       MAICQLConfig(hidden=config.hidden, n_action_samples=config.n_action_samples,
-                                   precision=config.precision))
+                                   precision=config.precision, cql_weight=config.cql_weight,
+                                   actor_lr=config.actor_lr))
     if config.algo == "bc":
         return BC(n_agents, obs_dim, act_dim, seeds, BCConfig(hidden=config.hidden))
     raise OfflineDataError(f"unknown --algo '{config.algo}' (known: {', '.join(ALGOS)})")

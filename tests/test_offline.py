@@ -202,3 +202,19 @@ def test_reward_scale_scales_only_what_the_learner_sees(project_dataset, tmp_pat
     for plain, scaled in zip(seen[1.0], seen[0.01], strict=True):
         torch.testing.assert_close(scaled, plain * 0.01)
     assert trainer.data.rewards.abs().sum() > 0  # the data itself is untouched
+
+
+def test_conservative_weight_and_actor_rate_reach_maicql(project_dataset, tmp_path):
+    config = OfflineConfig(steps=1, batch_size=8, hidden=(8,), n_action_samples=2,
+                           eval_episodes=1, cql_weight=0.5, actor_lr=3e-4)
+    learner = build(config, tmp_path, dataset=str(project_dataset)).learner
+    assert learner.config.cql_weight == 0.5
+    assert learner.actor_optimizer.param_groups[0]["lr"] == 3e-4
+
+
+def test_cli_rejects_a_negative_conservative_weight(project_dataset, tmp_path):
+    run = subprocess.run([sys.executable, "-m", "rl", "train-offline", "--dataset",
+                          str(project_dataset), "--cql-weight", "-1", "--out", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert run.returncode == 2 and "--cql-weight must be >= 0" in run.stderr
+    assert not any(tmp_path.iterdir())

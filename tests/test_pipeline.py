@@ -66,6 +66,8 @@ def test_presets_load_and_validate():
     ({"methods": ("MAICQL", "nonsense")}, "unknown method 'nonsense'"),
     ({"stages": {"expert": {"stepz": 3}}}, "stepz"),
     ({"stages": {"maicql": {"precision": "fp8"}}}, "precision"),
+    ({"stages": {"maicql": {"cql_weight": -1.0}}}, "cql_weight must be a number >= 0"),
+    ({"stages": {"maicql": {"actor_lr": 0}}}, "actor_lr must be a number > 0"),
     ({"stages": {"dataset": {"mixture": "golden"}}}, "mixture"),
     ({"stages": {"teleport": {}}}, "teleport"),
     ({"stages": {"expert": {"seed": 3}}}, "set by the study"),
