@@ -107,3 +107,18 @@ def test_many_samples_per_state_equal_samples_of_repeated_states():
     repeated = actor.sample(obs.repeat_interleave(4, dim=1), noise)
     for a, b in zip(many, repeated, strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_a_bf16_step_computes_the_fp32_losses_and_moves_every_parameter():
+    """bf16 autocast changes the arithmetic's precision, not the update: the first step's losses
+    match fp32's to bf16 precision, and every weight gets a gradient (the bf16 casts are cached
+    within a region, so a cast made without gradient must never stand in for one with it)."""
+    config = MAICQLConfig(hidden=(32, 32), n_action_samples=3)
+    bf16 = MAICQL(2, OBS, ACT, [1, 2], MAICQLConfig(**{**config.__dict__, "precision": "bf16"}))
+    fp32 = MAICQL(2, OBS, ACT, [1, 2], config)
+    before = [p.detach().clone() for p in (*bf16.actor.parameters(), *bf16.critic.parameters())]
+    stats_bf16, stats_fp32 = bf16.update(random_batch(2, 0)), fp32.update(random_batch(2, 0))
+    for key in ("critic_loss", "bellman_loss", "actor_loss", "q_data"):
+        assert math.isclose(stats_bf16[key], stats_fp32[key], rel_tol=0.01, abs_tol=0.005), key
+    after = [*bf16.actor.parameters(), *bf16.critic.parameters()]
+    assert all(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
