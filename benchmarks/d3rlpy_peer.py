@@ -1,9 +1,13 @@
 """The peer of ``nox -s bench -- offline``: d3rlpy 2.8.1's CQL with its defaults (2×256
 encoders, batch 256, 10 action samples), timed on a dataset file written by
 ``benchmarks/offline.py``. Runs in its own virtualenv (d3rlpy pins gymnasium 1.0.0), so it
-imports nothing from this project. Prints one JSON line: {"steps_per_s": ...}.
+imports nothing from this project.
 
-    python benchmarks/d3rlpy_peer.py DATASET.npz STEPS
+    python benchmarks/d3rlpy_peer.py DATASET.npz
+
+It builds the learner, warms it up and prints ``ready``; then, for every line ``K`` it reads,
+it runs K gradient steps and prints the seconds they took. The benchmark interleaves these
+bursts with its own, so that the machine's slow spells hit every contestant alike.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 def main() -> None:
     import d3rlpy
 
-    path, steps = sys.argv[1], int(sys.argv[2])
+    path = sys.argv[1]
     with np.load(path) as data:
         arrays = {key: data[key] for key in data.files}
     dataset = d3rlpy.dataset.MDPDataset(
@@ -30,10 +34,12 @@ def main() -> None:
     cql.build_with_dataset(dataset)
     for _ in range(3):  # warm-up
         cql.update(dataset.sample_transition_batch(256))
-    start = time.perf_counter()
-    for _ in range(steps):  # what fit() does per step: sample a batch, update
-        cql.update(dataset.sample_transition_batch(256))
-    print(json.dumps({"steps_per_s": steps / (time.perf_counter() - start)}))
+    print("ready", flush=True)
+    for line in sys.stdin:
+        start = time.perf_counter()
+        for _ in range(int(line)):  # what fit() does per step: sample a batch, update
+            cql.update(dataset.sample_transition_batch(256))
+        print(json.dumps(time.perf_counter() - start), flush=True)
 
 
 if __name__ == "__main__":

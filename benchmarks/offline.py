@@ -3,22 +3,27 @@
 Both train on the same dataset (agent 0's transitions of 20 node-repair episodes of the scripted
 controller, observations 18, actions 2) with the same sizes: 2×256 hidden layers, batch 256,
 10 sampled actions. The peer runs in its own virtualenv (``D3RLPY_PYTHON``, which the nox
-session prepares); every contestant is timed once per round, the rounds alternate, and the
-medians are printed with their ranges. Printed: gradient steps/s of d3rlpy CQL,
-MAICQL fp32 and MAICQL bf16 (CPU autocast) per agent, and their ratios; N = 4 batched agents
-against 4 separate single-agent learners; the FLOP/s each MAICQL step achieves (counted by
+session prepares) as a process that runs bursts of gradient steps on request.
+
+Timing protocol: every contestant is built and warmed up once; then, round after round, each
+runs one short burst (a few gradient steps, about a third of a second) in turn. A shared
+2-core machine drifts by ±20% over a minute; bursts this short and interleaved see the same
+drift, so the ratios of the summed times are steady where the medians of minute-long runs were
+not. Printed: gradient steps/s of d3rlpy CQL, MAICQL fp32 and MAICQL bf16 (CPU autocast) per
+agent and their ratios; N = 4 batched agents against 4 separate single-agent learners; with
+each ratio the range of the per-round ratios; the FLOP/s each MAICQL step achieves (counted by
 torch's FLOP counter) against this machine's measured matmul peak in the same precision.
 Targets: fp32 ≥ 1× d3rlpy, bf16 ≥ 2× d3rlpy, N = 4 batched ≥ 1.2× four separate learners.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import statistics
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +36,7 @@ from study.evaluate import episode_seeds
 from study.policies import GreedyController
 
 BATCH = 256
+Burst = Callable[[int], float]  # runs K gradient steps, returns the seconds they took
 
 
 def _dataset() -> dict[str, np.ndarray]:
@@ -56,32 +62,63 @@ def _offline_data(arrays: dict[str, np.ndarray], n_agents: int) -> OfflineData:
                        stacked("next_observations"), stacked("terminals"), "bench")
 
 
-def _maicql_rate(arrays, n_agents: int, precision: str, steps: int) -> float:
+def _maicql_burst(arrays, n_agents: int, precision: str) -> Burst:
     data = _offline_data(arrays, n_agents)
     learner = MAICQL(n_agents, data.observations.shape[2], data.actions.shape[2],
                      list(range(n_agents)), MAICQLConfig(precision=precision))
     generator = torch.Generator().manual_seed(0)
     for _ in range(3):
         learner.update(data.sample(BATCH, generator))
-    start = time.perf_counter()
-    for _ in range(steps):
-        learner.update(data.sample(BATCH, generator))
-    return steps / (time.perf_counter() - start)
+
+    def burst(steps: int) -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            learner.update(data.sample(BATCH, generator))
+        return time.perf_counter() - start
+
+    return burst
 
 
-def _separate_rate(arrays, n_agents: int, steps: int) -> float:
-    """n_agents single-agent learners, updated in turn: agent-steps/s."""
+def _separate_burst(arrays, n_agents: int) -> Burst:
+    """n_agents single-agent learners; one step updates each of them in turn."""
     data = _offline_data(arrays, 1)
     learners = [MAICQL(1, data.observations.shape[2], data.actions.shape[2], [j])
                 for j in range(n_agents)]
     generator = torch.Generator().manual_seed(0)
     for learner in learners:
         learner.update(data.sample(BATCH, generator))
-    start = time.perf_counter()
-    for _ in range(steps):
-        for learner in learners:
-            learner.update(data.sample(BATCH, generator))
-    return steps * n_agents / (time.perf_counter() - start)
+
+    def burst(steps: int) -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            for learner in learners:
+                learner.update(data.sample(BATCH, generator))
+        return time.perf_counter() - start
+
+    return burst
+
+
+@contextmanager
+def _peer_burst(python: str, path: Path) -> Iterator[Burst]:
+    peer = Path(__file__).with_name("d3rlpy_peer.py")
+    process = subprocess.Popen([python, str(peer), str(path)], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+    try:
+        for line in process.stdout:  # d3rlpy logs its set-up to stdout first
+            if line.strip() == "ready":
+                break
+        else:
+            raise RuntimeError(f"the d3rlpy peer failed to start (exit {process.wait()})")
+
+        def burst(steps: int) -> float:
+            process.stdin.write(f"{steps}\n")
+            process.stdin.flush()
+            return float(process.stdout.readline())
+
+        yield burst
+    finally:
+        process.stdin.close()  # the peer's loop ends at end of input
+        process.wait(timeout=60)
 
 
 def _flops_per_step(arrays, precision: str) -> float:
@@ -109,59 +146,67 @@ def _matmul_peak(dtype: torch.dtype) -> float:
     return 2 * 2048**3 / min(times)
 
 
-def _peer_rate(python: str, path: Path, steps: int) -> float:
-    peer = Path(__file__).with_name("d3rlpy_peer.py")
-    out = subprocess.run([python, str(peer), str(path), str(steps)], capture_output=True,
-                         text=True, timeout=1800, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])["steps_per_s"]
+def _interleave(contestants: dict[str, tuple[Burst, int]], rounds: int
+                ) -> dict[str, list[float]]:
+    """Seconds per round of each contestant; ``(burst, steps)`` runs ``steps`` per round."""
+    seconds: dict[str, list[float]] = {name: [] for name in contestants}
+    for _ in range(rounds):
+        for name, (burst, steps) in contestants.items():
+            seconds[name].append(burst(steps))
+    return seconds
 
 
-def _spread(rates: list[float]) -> str:
-    return f"median of {len(rates)}, range {min(rates):.2f}-{max(rates):.2f}"
+def _compare(name: str, rate: float, rate_peer: float, mine: list[float], theirs: list[float],
+             target: float) -> str:
+    """One line: the rate, its ratio to the peer's (summed times) and the per-round range."""
+    per_round = [t / m for m, t in zip(mine, theirs, strict=True)]
+    ratio = rate / rate_peer
+    return (f"  {name:<30} {rate:8.2f}   ratio {ratio:5.2f}x (rounds {min(per_round):.2f}-"
+            f"{max(per_round):.2f})   target >= {target:g}x: "
+            f"{'met' if ratio >= target else 'NOT met'}")
 
 
 def run(quick: bool = False) -> None:
-    steps = 20 if quick else 60
-    rounds = 2 if quick else 5
+    rounds, steps, steps_n = (4, 3, 1) if quick else (30, 5, 2)
     python = os.environ.get("D3RLPY_PYTHON")
     arrays = _dataset()
-    peer, fp32, bf16, batched, separate = [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "dataset.npz"
         np.savez(path, **arrays)
-        # Every contestant once per round, in turn, so that the machine's slow spells (a
-        # shared 2-core machine drifts by ±20% over a minute) hit all of them alike; medians.
-        for _ in range(rounds):
-            if python:
-                peer.append(_peer_rate(python, path, steps))
-            fp32.append(_maicql_rate(arrays, 1, "fp32", steps))
-            bf16.append(_maicql_rate(arrays, 1, "bf16", steps))
-            batched.append(_maicql_rate(arrays, 4, "fp32", steps // 2) * 4)
-            separate.append(_separate_rate(arrays, 4, steps // 2))
-    fp32_rate, bf16_rate = statistics.median(fp32), statistics.median(bf16)
+        contestants = {"fp32": (_maicql_burst(arrays, 1, "fp32"), steps),
+                       "bf16": (_maicql_burst(arrays, 1, "bf16"), steps),
+                       "batched": (_maicql_burst(arrays, 4, "fp32"), steps_n),
+                       "separate": (_separate_burst(arrays, 4), steps_n)}
+        if python:
+            with _peer_burst(python, path) as peer:
+                seconds = _interleave({"d3rlpy": (peer, steps), **contestants}, rounds)
+        else:
+            seconds = _interleave(contestants, rounds)
+    steps_per_round = {name: steps_of for name, (_, steps_of) in contestants.items()}
+    if python:
+        steps_per_round["d3rlpy"] = steps
+    agents = {"batched": 4, "separate": 4}  # agent-steps per step; the others have one agent
+    rate = {name: agents.get(name, 1) * steps_of * rounds / sum(seconds[name])
+            for name, steps_of in steps_per_round.items()}
     print(f"== Offline gradient steps/s per agent (2×256, batch {BATCH}, 10 action samples, "
-          f"{len(arrays['rewards'])} transitions; {rounds} alternating rounds) ==")
-    if peer:
-        peer_rate = statistics.median(peer)
-        print(f"  d3rlpy 2.8.1 CQL (defaults)      {peer_rate:8.2f}   ({_spread(peer)})")
-        fp32_ratio, bf16_ratio = fp32_rate / peer_rate, bf16_rate / peer_rate
-        print(f"  MAICQL fp32                      {fp32_rate:8.2f}   ratio {fp32_ratio:5.2f}x"
-              f"   (target >= 1x: {'met' if fp32_ratio >= 1 else 'NOT met'}; {_spread(fp32)})")
-        print(f"  MAICQL bf16 autocast             {bf16_rate:8.2f}   ratio {bf16_ratio:5.2f}x"
-              f"   (target >= 2x: {'met' if bf16_ratio >= 2 else 'NOT met'}; {_spread(bf16)})")
+          f"{len(arrays['rewards'])} transitions; {rounds} interleaved rounds) ==")
+    if python:
+        print(f"  d3rlpy 2.8.1 CQL (defaults)      {rate['d3rlpy']:8.2f}")
+        print(_compare("MAICQL fp32", rate["fp32"], rate["d3rlpy"], seconds["fp32"],
+                       seconds["d3rlpy"], 1))
+        print(_compare("MAICQL bf16 autocast", rate["bf16"], rate["d3rlpy"], seconds["bf16"],
+                       seconds["d3rlpy"], 2))
     else:
         print("  d3rlpy peer skipped: set D3RLPY_PYTHON (the nox session does)")
-        print(f"  MAICQL fp32 {fp32_rate:8.2f}, bf16 {bf16_rate:8.2f}")
-    batched_rate, separate_rate = statistics.median(batched), statistics.median(separate)
-    ratio = batched_rate / separate_rate
+        print(f"  MAICQL fp32 {rate['fp32']:8.2f}, bf16 {rate['bf16']:8.2f}")
     print("== N = 4 agents, fp32: batched vs four separate learners (agent-steps/s) ==")
-    print(f"  batched {batched_rate:8.2f} ({_spread(batched)})")
-    print(f"  separate {separate_rate:7.2f} ({_spread(separate)})")
-    print(f"  ratio {ratio:5.2f}x   (target >= 1.2x: {'met' if ratio >= 1.2 else 'NOT met'})")
+    print(f"  four separate learners           {rate['separate']:8.2f}")
+    print(_compare("batched", rate["batched"], rate["separate"], seconds["batched"],
+                   seconds["separate"], 1.2))
     print("== Arithmetic: achieved FLOP/s of a MAICQL step vs this machine's matmul peak ==")
-    for name, rate, dtype in (("fp32", fp32_rate, torch.float32),
-                              ("bf16", bf16_rate, torch.bfloat16)):
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         flops = _flops_per_step(arrays, name)
         peak = _matmul_peak(dtype)
-        print(f"  {name}: {flops / 1e9:6.2f} GFLOP per step, {rate * flops / 1e9:7.1f} GFLOP/s "
-              f"achieved, peak {peak / 1e9:7.1f} GFLOP/s ({100 * rate * flops / peak:4.1f}%)")
+        achieved = rate[name] * flops
+        print(f"  {name}: {flops / 1e9:6.2f} GFLOP per step, {achieved / 1e9:7.1f} GFLOP/s "
+              f"achieved, peak {peak / 1e9:7.1f} GFLOP/s ({100 * achieved / peak:4.1f}%)")

@@ -23,6 +23,35 @@ def agent_generators(seeds: Sequence[int]) -> list[torch.Generator]:
     return [torch.Generator().manual_seed(int(seed)) for seed in seeds]
 
 
+class _OneColumn(torch.autograd.Function):
+    """y[j, r] = x[j, r, :] · w[j, :, 0] for every agent j: a layer with one output (the
+    critics' and the discriminator's last layer) as an element-wise product and a sum.
+
+    Why not ``bmm``: torch's CPU batched matmul has no fast path for a one-column product of
+    several matrices. At N = 4 agents, 2560 rows, 256 inputs, its forward and backward took
+    6.0 ms on this 2-core machine, this 0.9 ms (one agent: 0.47 ms either way). Gradients:
+    ∂x = g wᵀ (a broadcast product), ∂w_j = x_jᵀ g_j (one matrix-vector product per agent).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        row = weight.to(x.dtype).transpose(1, 2)  # [N, 1, in]; under autocast x may be bf16
+        return (x * row).sum(-1, keepdim=True)  # [N, B, 1]
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        x, weight = ctx.saved_tensors
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_x = (grad * weight.to(grad.dtype).transpose(1, 2)).to(x.dtype)
+        if ctx.needs_input_grad[1]:
+            g = grad[..., 0].to(x.dtype)
+            grad_w = torch.stack([torch.mv(x_j.t(), g_j) for x_j, g_j in zip(x, g, strict=True)])
+            grad_w = grad_w.unsqueeze(-1).to(weight.dtype)
+        return grad_x, grad_w
+
+
 class BatchedLinear(nn.Module):
     def __init__(self, n_agents: int, in_features: int, out_features: int,
                  generators: Sequence[torch.Generator]) -> None:
@@ -37,6 +66,8 @@ class BatchedLinear(nn.Module):
         self.bias = nn.Parameter(bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # [N, B, in] → [N, B, out]
+        if self.weight.shape[2] == 1:
+            return _OneColumn.apply(x, self.weight) + self.bias.to(x.dtype)
         return torch.baddbmm(self.bias, x, self.weight)
 
 
@@ -51,7 +82,10 @@ class BatchedMLP(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < len(self.layers) - 1:
-                x = torch.relu(x)
+                # In place: a layer's backward needs its input, not its output, so its fresh
+                # output may be overwritten, and one pass over memory is saved (~12% of a
+                # layer's time in fp32, ~20% in bf16, measured on a 2560×256 activation).
+                x = torch.relu_(x)
         return x
 
 
@@ -82,7 +116,7 @@ class TanhGaussianActor(nn.Module):
         self.act_dim = act_dim
 
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = torch.relu(self.trunk(obs))
+        h = torch.relu_(self.trunk(obs))  # the trunk's fresh output (see BatchedMLP)
         log_std = self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
         return self.mean(h), log_std
 

@@ -122,3 +122,14 @@ def test_a_bf16_step_computes_the_fp32_losses_and_moves_every_parameter():
         assert math.isclose(stats_bf16[key], stats_fp32[key], rel_tol=0.01, abs_tol=0.005), key
     after = [*bf16.actor.parameters(), *bf16.critic.parameters()]
     assert all(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+
+
+def test_a_one_output_layer_has_the_gradients_of_its_matmul():
+    """The critics' last layer is a product and a sum, not bmm (rl.networks._OneColumn): the
+    same outputs as baddbmm, and gradients that pass torch's finite-difference check."""
+    from rl.networks import BatchedLinear, _OneColumn
+
+    layer = BatchedLinear(3, 6, 1, agent_generators([1, 2, 3])).double()
+    x = torch.randn(3, 4, 6, dtype=torch.float64, requires_grad=True)
+    torch.testing.assert_close(layer(x), torch.baddbmm(layer.bias, x, layer.weight))
+    assert torch.autograd.gradcheck(_OneColumn.apply, (x, layer.weight.detach().requires_grad_()))
