@@ -27,28 +27,27 @@ class _OneColumn(torch.autograd.Function):
     """y[j, r] = x[j, r, :] · w[j, :, 0] for every agent j: a layer with one output (the
     critics' and the discriminator's last layer) as an element-wise product and a sum.
 
-    Why not ``bmm``: torch's CPU batched matmul has no fast path for a one-column product of
-    several matrices. At N = 4 agents, 2560 rows, 256 inputs, its forward and backward took
-    6.0 ms on this 2-core machine, this 0.9 ms (one agent: 0.47 ms either way). Gradients:
-    ∂x = g wᵀ (a broadcast product), ∂w_j = x_jᵀ g_j (one matrix-vector product per agent).
+    Why: torch's CPU fp32 batched matmul has no fast path for a one-column product of several
+    matrices. At N = 4 agents, 2560 rows and 256 inputs its forward and backward took 7.3 ms on
+    this 2-core machine, this 2.9 ms. For one agent, and in bf16, bmm is the faster (0.31 vs
+    0.40 ms; 1.2 vs 1.8 ms at N = 4 in bf16), so ``BatchedLinear`` uses this only for fp32
+    inputs of several agents. Gradients: ∂x = g wᵀ (a broadcast product), ∂w_j = x_jᵀ g_j (one
+    matrix-vector product per agent).
     """
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         ctx.save_for_backward(x, weight)
-        row = weight.to(x.dtype).transpose(1, 2)  # [N, 1, in]; under autocast x may be bf16
-        return (x * row).sum(-1, keepdim=True)  # [N, B, 1]
+        return (x * weight.transpose(1, 2)).sum(-1, keepdim=True)  # [N, B, in] → [N, B, 1]
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         x, weight = ctx.saved_tensors
-        grad_x = grad_w = None
-        if ctx.needs_input_grad[0]:
-            grad_x = (grad * weight.to(grad.dtype).transpose(1, 2)).to(x.dtype)
+        grad_x = grad * weight.transpose(1, 2) if ctx.needs_input_grad[0] else None
+        grad_w = None
         if ctx.needs_input_grad[1]:
-            g = grad[..., 0].to(x.dtype)
-            grad_w = torch.stack([torch.mv(x_j.t(), g_j) for x_j, g_j in zip(x, g, strict=True)])
-            grad_w = grad_w.unsqueeze(-1).to(weight.dtype)
+            grad_w = torch.stack([torch.mv(x_j.t(), g_j[:, 0])
+                                  for x_j, g_j in zip(x, grad, strict=True)]).unsqueeze(-1)
         return grad_x, grad_w
 
 
@@ -66,8 +65,8 @@ class BatchedLinear(nn.Module):
         self.bias = nn.Parameter(bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # [N, B, in] → [N, B, out]
-        if self.weight.shape[2] == 1:
-            return _OneColumn.apply(x, self.weight) + self.bias.to(x.dtype)
+        if self.weight.shape[2] == 1 and x.shape[0] > 1 and x.dtype == torch.float32:
+            return _OneColumn.apply(x, self.weight) + self.bias  # see _OneColumn: why
         return torch.baddbmm(self.bias, x, self.weight)
 
 

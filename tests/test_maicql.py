@@ -129,7 +129,9 @@ def test_a_one_output_layer_has_the_gradients_of_its_matmul():
     same outputs as baddbmm, and gradients that pass torch's finite-difference check."""
     from rl.networks import BatchedLinear, _OneColumn
 
-    layer = BatchedLinear(3, 6, 1, agent_generators([1, 2, 3])).double()
-    x = torch.randn(3, 4, 6, dtype=torch.float64, requires_grad=True)
+    layer = BatchedLinear(3, 6, 1, agent_generators([1, 2, 3]))
+    x = torch.randn(3, 4, 6)
     torch.testing.assert_close(layer(x), torch.baddbmm(layer.bias, x, layer.weight))
-    assert torch.autograd.gradcheck(_OneColumn.apply, (x, layer.weight.detach().requires_grad_()))
+    x64 = x.double().requires_grad_()
+    weight64 = layer.weight.detach().double().requires_grad_()
+    assert torch.autograd.gradcheck(_OneColumn.apply, (x64, weight64))
