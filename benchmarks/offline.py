@@ -62,10 +62,11 @@ def _offline_data(arrays: dict[str, np.ndarray], n_agents: int) -> OfflineData:
                        stacked("next_observations"), stacked("terminals"), "bench")
 
 
-def _maicql_burst(arrays, n_agents: int, precision: str) -> Burst:
+def _maicql_burst(arrays, n_agents: int, precision: str, hidden: int = 256) -> Burst:
     data = _offline_data(arrays, n_agents)
     learner = MAICQL(n_agents, data.observations.shape[2], data.actions.shape[2],
-                     list(range(n_agents)), MAICQLConfig(precision=precision))
+                     list(range(n_agents)),
+                     MAICQLConfig(hidden=(hidden, hidden), precision=precision))
     generator = torch.Generator().manual_seed(0)
     for _ in range(3):
         learner.update(data.sample(BATCH, generator))
@@ -79,11 +80,11 @@ def _maicql_burst(arrays, n_agents: int, precision: str) -> Burst:
     return burst
 
 
-def _separate_burst(arrays, n_agents: int) -> Burst:
+def _separate_burst(arrays, n_agents: int, hidden: int = 256) -> Burst:
     """n_agents single-agent learners; one step updates each of them in turn."""
     data = _offline_data(arrays, 1)
-    learners = [MAICQL(1, data.observations.shape[2], data.actions.shape[2], [j])
-                for j in range(n_agents)]
+    learners = [MAICQL(1, data.observations.shape[2], data.actions.shape[2], [j],
+                       MAICQLConfig(hidden=(hidden, hidden))) for j in range(n_agents)]
     generator = torch.Generator().manual_seed(0)
     for learner in learners:
         learner.update(data.sample(BATCH, generator))
@@ -157,13 +158,14 @@ def _interleave(contestants: dict[str, tuple[Burst, int]], rounds: int
 
 
 def _compare(name: str, rate: float, rate_peer: float, mine: list[float], theirs: list[float],
-             target: float) -> str:
+             target: float | None) -> str:
     """One line: the rate, its ratio to the peer's (summed times) and the per-round range."""
     per_round = [t / m for m, t in zip(mine, theirs, strict=True)]
     ratio = rate / rate_peer
+    verdict = ("no target" if target is None else
+               f"target >= {target:g}x: {'met' if ratio >= target else 'NOT met'}")
     return (f"  {name:<30} {rate:8.2f}   ratio {ratio:5.2f}x (rounds {min(per_round):.2f}-"
-            f"{max(per_round):.2f})   target >= {target:g}x: "
-            f"{'met' if ratio >= target else 'NOT met'}")
+            f"{max(per_round):.2f})   {verdict}")
 
 
 def run(quick: bool = False) -> None:
@@ -176,7 +178,10 @@ def run(quick: bool = False) -> None:
         contestants = {"fp32": (_maicql_burst(arrays, 1, "fp32"), steps),
                        "bf16": (_maicql_burst(arrays, 1, "bf16"), steps),
                        "batched": (_maicql_burst(arrays, 4, "fp32"), steps_n),
-                       "separate": (_separate_burst(arrays, 4), steps_n)}
+                       "separate": (_separate_burst(arrays, 4), steps_n),
+                       # the quick study's network size, where per-call overheads weigh more
+                       "batched-64": (_maicql_burst(arrays, 4, "fp32", 64), 8 * steps_n),
+                       "separate-64": (_separate_burst(arrays, 4, 64), 8 * steps_n)}
         if python:
             with _peer_burst(python, path) as peer:
                 seconds = _interleave({"d3rlpy": (peer, steps), **contestants}, rounds)
@@ -185,7 +190,7 @@ def run(quick: bool = False) -> None:
     steps_per_round = {name: steps_of for name, (_, steps_of) in contestants.items()}
     if python:
         steps_per_round["d3rlpy"] = steps
-    agents = {"batched": 4, "separate": 4}  # agent-steps per step; the others have one agent
+    agents = {"batched": 4, "separate": 4, "batched-64": 4, "separate-64": 4}  # others: one
     rate = {name: agents.get(name, 1) * steps_of * rounds / sum(seconds[name])
             for name, steps_of in steps_per_round.items()}
     print(f"== Offline gradient steps/s per agent (2×256, batch {BATCH}, 10 action samples, "
@@ -203,6 +208,9 @@ def run(quick: bool = False) -> None:
     print(f"  four separate learners           {rate['separate']:8.2f}")
     print(_compare("batched", rate["batched"], rate["separate"], seconds["batched"],
                    seconds["separate"], 1.2))
+    print(f"  2×64 units (the quick study's): four separate {rate['separate-64']:8.2f}")
+    print(_compare("batched, 2×64 units", rate["batched-64"], rate["separate-64"],
+                   seconds["batched-64"], seconds["separate-64"], None))
     print("== Arithmetic: achieved FLOP/s of a MAICQL step vs this machine's matmul peak ==")
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         flops = _flops_per_step(arrays, name)
