@@ -101,6 +101,8 @@ class MAICQL:
         def autocast() -> torch.autocast:
             # One autocast region per optimiser step: within it each weight is cast to bf16
             # once (autocast caches the casts of leaf parameters) however often it is used.
+            # A cast cached under no_grad carries no gradient, so in the critic region the
+            # critics are first used with gradients (the target uses their copies).
             return torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16)
 
         with autocast():
@@ -133,7 +135,7 @@ class MAICQL:
         self.critic_optimizer.step()
 
         # Eq. 24: the policy, against the minimum of the twin critics. The critics are held
-        # fixed here, so no gradient of their weights is computed (3% of a step's FLOPs).
+        # fixed here, so no gradient of their weights is computed (≈ 1% of a step's FLOPs).
         self.critic.requires_grad_(False)
         with autocast():
             new_act, logp = self.actor.sample(obs, self._normal(b, self.act_dim))
