@@ -62,6 +62,16 @@ def _offline_data(arrays: dict[str, np.ndarray], n_agents: int) -> OfflineData:
                        stacked("next_observations"), stacked("terminals"), "bench")
 
 
+def _timed(step: Callable[[], None]) -> Burst:
+    def burst(steps: int) -> float:
+        start = time.perf_counter()
+        for _ in range(steps):
+            step()
+        return time.perf_counter() - start
+
+    return burst
+
+
 def _maicql_burst(arrays, n_agents: int, precision: str, hidden: int = 256) -> Burst:
     data = _offline_data(arrays, n_agents)
     learner = MAICQL(n_agents, data.observations.shape[2], data.actions.shape[2],
@@ -70,14 +80,7 @@ def _maicql_burst(arrays, n_agents: int, precision: str, hidden: int = 256) -> B
     generator = torch.Generator().manual_seed(0)
     for _ in range(3):
         learner.update(data.sample(BATCH, generator))
-
-    def burst(steps: int) -> float:
-        start = time.perf_counter()
-        for _ in range(steps):
-            learner.update(data.sample(BATCH, generator))
-        return time.perf_counter() - start
-
-    return burst
+    return _timed(lambda: learner.update(data.sample(BATCH, generator)))
 
 
 def _separate_burst(arrays, n_agents: int, hidden: int = 256) -> Burst:
@@ -89,14 +92,11 @@ def _separate_burst(arrays, n_agents: int, hidden: int = 256) -> Burst:
     for learner in learners:
         learner.update(data.sample(BATCH, generator))
 
-    def burst(steps: int) -> float:
-        start = time.perf_counter()
-        for _ in range(steps):
-            for learner in learners:
-                learner.update(data.sample(BATCH, generator))
-        return time.perf_counter() - start
+    def step() -> None:
+        for learner in learners:
+            learner.update(data.sample(BATCH, generator))
 
-    return burst
+    return _timed(step)
 
 
 @contextmanager
@@ -147,12 +147,12 @@ def _matmul_peak(dtype: torch.dtype) -> float:
     return 2 * 2048**3 / min(times)
 
 
-def _interleave(contestants: dict[str, tuple[Burst, int]], rounds: int
+def _interleave(contestants: dict[str, tuple[Burst, int, int]], rounds: int
                 ) -> dict[str, list[float]]:
-    """Seconds per round of each contestant; ``(burst, steps)`` runs ``steps`` per round."""
+    """Seconds per round of each contestant ``(burst, steps per round, agents)``."""
     seconds: dict[str, list[float]] = {name: [] for name in contestants}
     for _ in range(rounds):
-        for name, (burst, steps) in contestants.items():
+        for name, (burst, steps, _) in contestants.items():
             seconds[name].append(burst(steps))
     return seconds
 
@@ -175,24 +175,22 @@ def run(quick: bool = False) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "dataset.npz"
         np.savez(path, **arrays)
-        contestants = {"fp32": (_maicql_burst(arrays, 1, "fp32"), steps),
-                       "bf16": (_maicql_burst(arrays, 1, "bf16"), steps),
-                       "batched": (_maicql_burst(arrays, 4, "fp32"), steps_n),
-                       "separate": (_separate_burst(arrays, 4), steps_n),
+        contestants = {"fp32": (_maicql_burst(arrays, 1, "fp32"), steps, 1),
+                       "bf16": (_maicql_burst(arrays, 1, "bf16"), steps, 1),
+                       "batched": (_maicql_burst(arrays, 4, "fp32"), steps_n, 4),
+                       "separate": (_separate_burst(arrays, 4), steps_n, 4),
                        # the quick study's network size, where per-call overheads weigh more
-                       "batched-64": (_maicql_burst(arrays, 4, "fp32", 64), 8 * steps_n),
-                       "separate-64": (_separate_burst(arrays, 4, 64), 8 * steps_n)}
+                       "batched-64": (_maicql_burst(arrays, 4, "fp32", 64), 8 * steps_n, 4),
+                       "separate-64": (_separate_burst(arrays, 4, 64), 8 * steps_n, 4)}
         if python:
             with _peer_burst(python, path) as peer:
-                seconds = _interleave({"d3rlpy": (peer, steps), **contestants}, rounds)
+                contestants = {"d3rlpy": (peer, steps, 1), **contestants}
+                seconds = _interleave(contestants, rounds)
         else:
             seconds = _interleave(contestants, rounds)
-    steps_per_round = {name: steps_of for name, (_, steps_of) in contestants.items()}
-    if python:
-        steps_per_round["d3rlpy"] = steps
-    agents = {"batched": 4, "separate": 4, "batched-64": 4, "separate-64": 4}  # others: one
-    rate = {name: agents.get(name, 1) * steps_of * rounds / sum(seconds[name])
-            for name, steps_of in steps_per_round.items()}
+    # agent-steps/s of each contestant over all its rounds
+    rate = {name: agents * steps_of * rounds / sum(seconds[name])
+            for name, (_, steps_of, agents) in contestants.items()}
     print(f"== Offline gradient steps/s per agent (2×256, batch {BATCH}, 10 action samples, "
           f"{len(arrays['rewards'])} transitions; {rounds} interleaved rounds) ==")
     if python:

@@ -104,12 +104,12 @@ def _train_offline(args: argparse.Namespace) -> int:
             raise ConfigError(f"--eval-every must be >= 0, got {args.eval_every}")
         if (out / "checkpoint.pt").exists():
             raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-        if args.offline_reward_scale is not None and not args.offline_reward_scale > 0:
-            raise ConfigError(f"--reward-scale must be > 0, got {args.offline_reward_scale}")
-        if args.cql_weight is not None and not args.cql_weight >= 0:
-            raise ConfigError(f"--cql-weight must be >= 0, got {args.cql_weight}")
-        if args.actor_lr is not None and not args.actor_lr > 0:
-            raise ConfigError(f"--actor-lr must be > 0, got {args.actor_lr}")
+        for flag, value, zero_allowed in (("reward-scale", args.offline_reward_scale, False),
+                                          ("cql-weight", args.cql_weight, True),
+                                          ("actor-lr", args.actor_lr, False)):
+            if value is not None and not (value >= 0 if zero_allowed else value > 0):
+                raise ConfigError(f"--{flag} must be {'>=' if zero_allowed else '>'} 0, "
+                                  f"got {value}")
         fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
                   "reward_scale": args.offline_reward_scale, "cql_weight": args.cql_weight,
                   "actor_lr": args.actor_lr,

@@ -127,11 +127,11 @@ def check_offline_settings(settings: dict[str, Any]) -> None:
                           f"{', '.join(known)})")
     for key, value in settings.items():
         if key in ("reward_scale", "actor_lr", "cql_weight"):
-            floor = 0 if key == "cql_weight" else None  # the weight may be 0: plain SAC on data
+            zero_allowed = key == "cql_weight"  # the weight may be 0: plain SAC on the data
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    value >= floor if floor is not None else value > 0):
+                    value >= 0 if zero_allowed else value > 0):
                 raise ConfigError(f"stages: {key} must be a number "
-                                  f"{'>= 0' if floor is not None else '> 0'}, got {value!r}")
+                                  f"{'>=' if zero_allowed else '>'} 0, got {value!r}")
         elif key == "precision":
             if value not in ("fp32", "bf16"):
                 raise ConfigError(f"stages: precision must be fp32 or bf16, got {value!r}")
