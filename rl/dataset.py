@@ -394,12 +394,12 @@ def load_dataset(path: Path) -> Dataset:
 def export_minari(dataset: Dataset, prefix: str) -> list[str]:
     """One Minari dataset per agent, ``{prefix}-agent{j}-v0`` (``data_format="arrow"``), under
     ``MINARI_DATASETS_PATH``. Its evaluation environment is the single-agent view
-    ``NodeRepair-v0`` of the same scenario with that agent learning."""
+    ``NodeRepair-v1`` of the same scenario with that agent learning."""
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    import study.gym_env  # noqa: F401  (registers NodeRepair-v0)
+    import study.gym_env  # noqa: F401  (registers NodeRepair-v1)
 
     a = dataset.arrays
     D = a["observations"].shape[-1]
@@ -421,7 +421,7 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
                 infos={},
             ))
         dataset_id = f"{prefix}-agent{j}-v0"
-        eval_env = dataclasses.replace(gym.spec("NodeRepair-v0"), kwargs={
+        eval_env = dataclasses.replace(gym.spec("NodeRepair-v1"), kwargs={
             "scenario": dataset.metadata["scenario_name"], "agent": j,
             **dataset.metadata["scenario_overrides"]})
         with warnings.catch_warnings():
@@ -434,7 +434,7 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
                 description=f"Agent {j} of a {dataset.n_agents}-AUV node-repair dataset "
                             "(rl.dataset), collected in the multi-agent world; the other "
                             "AUVs' data is in the sibling datasets. The environment is the "
-                            "single-agent view NodeRepair-v0 (the other AUVs scripted).",
+                            "single-agent view NodeRepair-v1 (the other AUVs scripted).",
                 data_format="arrow",
             )
         ids.append(dataset_id)

@@ -360,7 +360,7 @@ def build(config: OfflineConfig, out_dir: Path, *, dataset: str | None = None,
     else:
         import gymnasium as gym
 
-        import study.gym_env  # noqa: F401  (registers NodeRepair-v0 for exported datasets)
+        import study.gym_env  # noqa: F401  (registers NodeRepair-v1 for exported datasets)
 
         data, minari_dataset_obj = minari_data(minari_dataset)
         try:

@@ -64,7 +64,11 @@ class ObservationLayout:
     near_border = 13  # 1 within the border margin
     damaged_fraction = 14  # fraction of nodes currently damaged
     time_left = 15  # fraction of the episode left
-    others_start = 16  # then the other AUVs' offsets / diagonal, 2 each, in agent order
+    # The approach at the scale an AUV acts on (v1): the offset / diagonal above spans only
+    # ±0.02 over the 6 m repair radius, so a policy that reads it must divide by a tiny norm.
+    target_direction = slice(16, 18)  # unit vector towards the target (0 without one)
+    target_distance = 18  # distance to the target / the approach radius d_r of Eq. 18, ≤ 1
+    others_start = 19  # then the other AUVs' offsets / diagonal, 2 each, in agent order
 
     def __init__(self, n_auvs: int) -> None:
         self.n_auvs = n_auvs
@@ -489,8 +493,15 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                 o[8] = 1.0
                 o[9] = s.backlog[b, m] / p.storage_max
                 o[10] = 1.0 - _transmission_rate(s, p, b, m) / p.rate_max
+                dx = s.node_position[b, m, 0] - x
+                dy = s.node_position[b, m, 1] - y
+                distance = math.sqrt(dx * dx + dy * dy)
+                o[16] = dx / distance if distance > 0.0 else 0.0
+                o[17] = dy / distance if distance > 0.0 else 0.0
+                o[18] = distance / p.priority_radius
             else:
                 o[6:11] = 0.0
+                o[16:19] = 0.0
             o[11] = s.repairing[b, j]
             progress = 1.0 - s.repair_left[b, j] / p.repair_time if p.repair_time > 0 else 1.0
             o[12] = progress if s.repairing[b, j] else 0.0
@@ -498,7 +509,7 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                      or x >= p.width - p.border_margin or y >= p.height - p.border_margin)
             o[14] = damaged_count / n_nodes
             o[15] = 1.0 - s.t[b] / p.max_steps
-            col = 16
+            col = 19
             for k in range(n_auvs):
                 if k != j:
                     o[col] = (s.position[b, k, 0] - x) / diagonal

@@ -11,7 +11,7 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 | Action space      | ``Box(-1, 1, (2,), float32)``, a commanded *ground* velocity; by default   |
 |                   | (``auv.action_mode="polar"``) speed ``(a0+1)/2·(v_max−v_min)+v_min``,      |
 |                   | heading ``a1·π``; ``"cartesian"``: ``(a0, a1)·v_max``, norm ≤ v_max        |
-| Observation space | ``Box(-1, 1, (16 + 2(N−1),), float32)``, local to the AUV, see below       |
+| Observation space | ``Box(-1, 1, (19 + 2(N−1),), float32)``, local to the AUV, see below       |
 | Reward            | R1 + R2 + R3 + R4 of Eqs. 15-18, terms in ``info["reward_terms"]``        |
 | Episode end       | terminated: no damaged node and no failure pending; truncated: time limit |
 | Creation          | ``study.env.parallel_env(scenario="calm", **overrides)``                   |
@@ -22,8 +22,9 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 diagonal (0 without a target); ``[8]`` has a target; ``[9]`` the target's backlog fraction
 1 − θ/θ_max; ``[10]`` the target's transmission deficit 1 − ℓ/ℓ_max; ``[11]`` repairing;
 ``[12]`` repair progress; ``[13]`` within the border margin; ``[14]`` fraction of nodes
-damaged; ``[15]`` fraction of the episode left; ``[16:]`` offsets to the other AUVs / diagonal,
-in agent order.
+damaged; ``[15]`` fraction of the episode left; ``[16:18]`` unit vector towards the target and
+``[18]`` its distance / the approach radius d_r of Eq. 18 (30 m), clipped to 1 (both 0 without a
+target); ``[19:]`` offsets to the other AUVs / diagonal, in agent order.
 
 **Target allocation.** Each step every free AUV is assigned one damaged node, each node at most
 one AUV, maximising the summed repair priority of Eq. 2 (Eqs. 12-13); the allocator is chosen
@@ -43,7 +44,10 @@ repaired and counted for that AUV.
 ``energy={"drag_law": "seed_literal"}``).
 
 **Version history.** v0: first release; ``auv.action_mode="cartesian"`` added (the default,
-``polar``, is the first release's mapping).
+``polar``, is the first release's mapping). v1: the observation gains the target's direction
+and its distance at the approach scale (``[16:19]``; the other AUVs' offsets move from ``[16:]``
+to ``[19:]``): with the offset / diagonal alone, the last 6 m of an approach spanned ±0.02 of
+the input and the learned experts headed only loosely for their targets.
 """
 
 from __future__ import annotations
@@ -64,7 +68,7 @@ class NodeRepairParallelEnv(ParallelEnv):
     """The node-repair world for N AUVs, one world of the batched core."""
 
     metadata: ClassVar[dict[str, Any]] = {
-        "name": "node_repair_v0",
+        "name": "node_repair_v1",
         "render_modes": [],
         "is_parallelizable": True,
     }

@@ -5,7 +5,7 @@ so the learner sees the same observations, actions and rewards as in the multi-a
 environment. It serves plain single-agent tools: Stable-Baselines3's ``SAC.learn`` (the speed
 reference of the MAISAC loop), the GAIL generator, and Minari's ``eval_env``.
 
-Observation ``Box(-1, 1, (16 + 2(N−1),), float32)`` and action ``Box(-1, 1, (2,), float32)`` as
+Observation ``Box(-1, 1, (19 + 2(N−1),), float32)`` and action ``Box(-1, 1, (2,), float32)`` as
 in ``study.env``; the reward is that AUV's reward; ``terminated`` when every damaged node is
 repaired, ``truncated`` at the step limit; ``info["episode_metrics"]`` at the end of an episode.
 Randomness comes from ``reset(seed=...)`` through ``self.np_random``, so the environment passes
@@ -66,4 +66,4 @@ class NodeRepairSingleAgentEnv(gym.Env):
                 terminated, truncated, info)
 
 
-gym.register(id="NodeRepair-v0", entry_point="study.gym_env:NodeRepairSingleAgentEnv")
+gym.register(id="NodeRepair-v1", entry_point="study.gym_env:NodeRepairSingleAgentEnv")

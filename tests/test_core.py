@@ -194,3 +194,30 @@ def test_greedy_controller_flies_the_same_episode_in_both_action_modes():
     np.testing.assert_allclose(cores["cartesian"].position, cores["polar"].position, atol=1e-6)
     np.testing.assert_array_equal(cores["cartesian"].repaired, cores["polar"].repaired)
     assert cores["polar"].repaired.sum() > 0
+
+
+def test_observation_gives_the_target_direction_and_distance_at_the_approach_scale():
+    config = still_water(n_auvs=2)
+    n = config.n_nodes
+    nodes = [(62.0, 104.0)] + [(20.0 + 5 * i, 20.0) for i in range(n - 1)]
+    lay = NodeRepairCore(config, 1).layout
+    core = placed_core(config, [(50.0, 100.0), (180.0, 180.0)], nodes,
+                       [True] + [False] * (n - 1))
+    obs = core.refresh()[0]
+    assert core.target[0].tolist() == [0, -1]
+    distance = np.hypot(12.0, 4.0)
+    np.testing.assert_allclose(obs[0, lay.target_direction], [12 / distance, 4 / distance],
+                               rtol=1e-6)
+    assert obs[0, lay.target_distance] == pytest.approx(distance / 30.0, rel=1e-6)
+    # The coarse offset is still there; the other AUV's offset follows the new entries.
+    np.testing.assert_allclose(obs[0, lay.target_offset] * config.diagonal_m, [12, 4], rtol=1e-5)
+    np.testing.assert_allclose(obs[0, lay.others_start:] * config.diagonal_m, [130, 80],
+                               rtol=1e-5)
+    # No target: direction and distance are 0, like the offset.
+    assert obs[1, lay.has_target] == 0
+    assert obs[1, lay.target_direction].tolist() == [0, 0] and obs[1, lay.target_distance] == 0
+    # Beyond the approach radius the distance saturates at 1.
+    core.state.position[0, 0] = (150.0, 100.0)
+    far = core.refresh()[0]
+    assert far[0, lay.target_distance] == 1.0
+    np.testing.assert_allclose(np.linalg.norm(far[0, lay.target_direction]), 1.0, rtol=1e-6)

@@ -58,7 +58,7 @@ def test_info_schema_every_step_and_metrics_at_the_end(preset):
 def test_spaces_are_cached_and_observations_fit(preset):
     env = parallel_env(preset, n_auvs=4)
     assert env.observation_space("auv_0") is env.observation_space("auv_0")
-    assert env.observation_space("auv_0").shape == (16 + 2 * 3,)
+    assert env.observation_space("auv_0").shape == (19 + 2 * 3,)
     observations, _ = env.reset(seed=0)
     for agent, obs in observations.items():
         assert env.observation_space(agent).contains(obs)

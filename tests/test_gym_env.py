@@ -14,7 +14,7 @@ def test_passes_the_gymnasium_checker():
 
 
 def test_registered_id_builds_with_overrides_and_ends_with_metrics():
-    env = gym.make("NodeRepair-v0", scenario="calm", max_steps=30, n_nodes=5)
+    env = gym.make("NodeRepair-v1", scenario="calm", max_steps=30, n_nodes=5)
     observation, _ = env.reset(seed=4)
     assert observation.shape == env.observation_space.shape
     for _ in range(30):

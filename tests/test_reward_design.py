@@ -85,6 +85,38 @@ def test_seed_reward_includes_the_terminal_level_bonus():
     np.testing.assert_allclose(reward[-1], rollout.rewards[-1], rtol=1e-12)
 
 
+def test_net_profit_steps_pays_eq_10_as_it_accrues_plus_r3_and_r4():
+    """Without new failures the repair rate only rises, so the episode's sum of the reward,
+    less the simulator's own R3 and R4, is 10 × Eq. 10 per AUV: δ·μ − ω·G_j − σ·C_j."""
+    # A small region crowds the AUVs, so that R3 and collisions occur.
+    config = load_scenario("turbulent", n_auvs=3, n_nodes=8, max_steps=300, width_m=60.0,
+                           height_m=60.0, **{"nodes.failure_rate_per_s": 0.0,
+                                             "auv.safety_distance_m": 40.0,
+                                             "auv.collision_distance_m": 15.0})
+    rollout = record_rollout(config, RandomPolicy(2), [5])
+    greedy = record_rollout(config, GreedyController(config), [5])
+    for run in (rollout, greedy):
+        reward = run_trusted(get_designed_reward("net-profit-steps").source)(run.state)
+        profit_part = (reward - run.terms["collision"] - run.terms["priority"]).sum(axis=0)
+        state = run.state
+        expected = 10.0 * (100.0 * state["repair_rate"][-1]
+                           - 0.1 * state["energy_j"].sum(axis=0) / 1000.0
+                           - 5.0 * state["new_collisions"].sum(axis=0))
+        np.testing.assert_allclose(profit_part, expected, rtol=1e-9, atol=1e-9)
+    assert greedy.state["repair_rate"][-1, 0] == 1.0  # the repairs were paid, not only energy
+    assert (rollout.terms["collision"] != 0).any() and rollout.state["new_collisions"].any()
+
+
+def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():
+    state = small_state()
+    state["repair_rate_previous"] = np.full_like(state["repair_rate"], 0.5)
+    state["repair_rate"] = np.full_like(state["repair_rate"], 0.4)  # 𝓑 grew: μ fell
+    reward = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    state["repair_rate"] = state["repair_rate_previous"].copy()
+    unchanged = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    np.testing.assert_array_equal(reward, unchanged)
+
+
 def test_registry_names_loads_and_refuses():
     assert "seed" in designed_reward_names()
     assert get_designed_reward() is get_designed_reward("seed")

@@ -140,3 +140,46 @@ register_designed_reward(DesignedReward(
            "(docs/model.md)",
     trusted=True,
 ))
+
+# Eq. 10's net profit paid as it accrues, for training. The seed's R2 pays the team's repair
+# *level* every step, so a critic must fit values of 5·μ/(1 − γ) ≈ 10³ that depend on μ, which
+# no AUV observes, and the finishing bonus (the level of the steps saved) reaches 10³-10⁴ in one
+# step: the few units by which one action beats another drown in that. Paying each gain of the
+# repair rate once, at Eq. 10's prices ×10, keeps what a repair is worth and removes both.
+NET_PROFIT_STEPS_REWARD = "net-profit-steps"
+NET_PROFIT_STEPS_SOURCE = '''\
+import numpy as np
+
+# Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10).
+SCALE = 10.0
+DELTA = 100.0  # per unit of team repair rate
+OMEGA_PER_KJ = 0.1  # per kJ of energy
+SIGMA = 5.0  # per collision
+COLLISION_WEIGHT = 2.0  # R3 (Eq. 17), the seed's weight
+PRIORITY_WEIGHT = 1.0  # R4 (Eq. 18), the seed's weight
+PRIORITY_OFFSET_M = 1.0
+PRIORITY_RADIUS_M = 30.0
+
+
+def reward(state):
+    # The team's repair-rate gain this step, paid to every AUV (R2's team reading); a drop
+    # from a new failure is nobody's doing and pays nothing.
+    gain = np.maximum(state["repair_rate"] - state["repair_rate_previous"], 0.0)
+    profit = (DELTA * gain - OMEGA_PER_KJ * state["energy_j"] / 1000.0
+              - SIGMA * state["new_collisions"])
+    distance = state["pair_distance"]
+    safety = state["safety_distance_m"]
+    closeness = (np.minimum(distance, safety) / safety - 1.0).sum(axis=2)
+    r3 = COLLISION_WEIGHT * closeness / max(distance.shape[1] - 1, 1)
+    d = state["target_distance"]
+    r4 = np.where(d <= PRIORITY_RADIUS_M, PRIORITY_WEIGHT / (d + PRIORITY_OFFSET_M), 0.0)
+    return SCALE * profit + r3 + r4
+'''
+register_designed_reward(DesignedReward(
+    name=NET_PROFIT_STEPS_REWARD,
+    source=NET_PROFIT_STEPS_SOURCE,
+    description="Eq. 10's net profit as it accrues (×10: repair-rate gains, energy, "
+                "collisions) plus the seed's R3 and R4",
+    origin="built-in: the seed paper's Eq. 10 and Eqs. 17-18, measured (docs/model.md)",
+    trusted=True,
+))

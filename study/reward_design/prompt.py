@@ -33,6 +33,8 @@ OBSERVATION_FIELDS = (
     ("near_border", "1 within the border margin"),
     ("damaged_fraction", "fraction of nodes damaged now"),
     ("time_left", "fraction of the episode left"),
+    ("target_direction", "unit vector towards the target (0 without one)"),
+    ("target_distance", "distance to the target / the approach radius, at most 1"),
     ("others_start", "then the offsets to the other AUVs / diagonal, two numbers each"),
 )
 
