@@ -177,18 +177,15 @@ def curve_band(runs: Sequence[Sequence[tuple[float, float]]]
 
 def learning_curve_figure(curves: Mapping[str, Sequence[Sequence[tuple[float, float]]]],
                           path: Path, ylabel: str, *, xlabel: str = "gradient steps",
-                          title: str = "") -> Path:
+                          title: str = "", references: Mapping[str, float] | None = None
+                          ) -> Path:
     """Fig. 4: ``curves`` maps a method to its runs, one list of (step, value) per seed; each
-    method is drawn as the mean over seeds with a shaded min-max band. Returns the path."""
+    method is drawn as the mean over seeds with a shaded min-max band. ``references`` maps a
+    name to a value drawn as a dashed horizontal line (e.g. the scripted controller's
+    evaluation return), so that a reader sees how far each learner is from it."""
     fig = Figure(figsize=(6.0, 3.8), dpi=DPI, layout="constrained")
     ax = fig.subplots()
-    for i, (method, runs) in enumerate(curves.items()):
-        steps, mean, low, high = curve_band(runs)
-        color = METHOD_COLORS[i % len(METHOD_COLORS)]
-        label = f"{method} ({len(runs)} seeds)" if len(runs) > 1 else method
-        ax.plot(steps, mean, color=color, linewidth=1.5, label=label)
-        if len(runs) > 1:
-            ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
+    draw_learning_curves(ax, curves, references)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
@@ -196,6 +193,21 @@ def learning_curve_figure(curves: Mapping[str, Sequence[Sequence[tuple[float, fl
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
+
+
+def draw_learning_curves(ax: Axes, curves: Mapping[str, Sequence[Sequence[tuple[float, float]]]],
+                         references: Mapping[str, float] | None = None) -> None:
+    """The curves and reference lines of ``learning_curve_figure`` on ``ax``."""
+    for i, (method, runs) in enumerate(curves.items()):
+        steps, mean, low, high = curve_band(runs)
+        color = METHOD_COLORS[i % len(METHOD_COLORS)]
+        label = f"{method} ({len(runs)} seeds)" if len(runs) > 1 else method
+        ax.plot(steps, mean, color=color, linewidth=1.5, label=label)
+        if len(runs) > 1:
+            ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
+    for k, (name, value) in enumerate((references or {}).items()):
+        ax.axhline(value, color="0.35", linestyle=("--", ":", "-.")[k % 3], linewidth=1.0,
+                   label=f"{name} (evaluation)")
 
 
 # ------------------------------------------------------------------------ metric bars

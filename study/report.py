@@ -311,9 +311,13 @@ def _gap_table(runs: StudyRuns, table, scenarios: list[str]) -> Table | None:
     return Table(tuple(header), tuple(rows))
 
 
-def _learning_curves(runs: StudyRuns, scenario: str, figures: Path) -> list[Block]:
+def _learning_curves(runs: StudyRuns, scenario: str, figures: Path, table) -> list[Block]:
     from study.figures import learning_curve_figure
 
+    # The scripted controller's and the plan's evaluation returns (IQM), as reference lines.
+    references = {method: table[(method, scenario, "cumulative_reward")][0]
+                  for method in ("greedy controller", REFERENCE_METHOD)
+                  if (method, scenario, "cumulative_reward") in table}
     blocks: list[Block] = []
     for title, learners, x_key, y_key, what in (
         ("online", ONLINE_LEARNERS, "env_steps", "episode_return",
@@ -335,9 +339,11 @@ def _learning_curves(runs: StudyRuns, scenario: str, figures: Path) -> list[Bloc
             name = f"fig4_{title}_{scenario}.png"
             learning_curve_figure(curves, figures / name, ylabel="return",
                                   xlabel=x_key.replace("_", " "),
-                                  title=f"{scenario}: {title} learners")
+                                  title=f"{scenario}: {title} learners", references=references)
+            lines = (f"; dashed: the evaluation return of the {' and the '.join(references)}"
+                     if references else "")
             blocks.append(Image(f"figures/{name}", f"Fig. 4 ({scenario}, {title} learners): "
-                                f"{what}; mean over seeds, band min–max."))
+                                f"{what}; mean over seeds, band min–max{lines}."))
     return blocks
 
 
@@ -437,7 +443,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     metric_bars_figure(bars, figures / "metrics.png")
     blocks += [Image("figures/metrics.png", "Every metric by method and scenario (IQM, 95% "
                      "bootstrap interval).")]
-    curves = [b for s in scenarios for b in _learning_curves(runs, s, figures)]
+    curves = [b for s in scenarios for b in _learning_curves(runs, s, figures, table)]
     if curves:
         blocks += [Heading(2, "Fig. 4: learning curves"), *curves]
     for number, scenario in enumerate(scenarios, start=5):  # the seed's Figs. 5 and 6

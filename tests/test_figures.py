@@ -12,6 +12,7 @@ from study.evaluate import episode_seeds, evaluate
 from study.figures import (
     DPI,
     curve_band,
+    draw_learning_curves,
     learning_curve_figure,
     metric_bars_figure,
     trajectory_figure,
@@ -100,7 +101,22 @@ def test_learning_curve_figure_from_real_returns(tmp_path):
             runs.append([(10 * t, float(v)) for t, v in enumerate(returns[::10])])
         curves[name] = runs
     assert_small_png(learning_curve_figure(curves, tmp_path / "curve.png", "return so far",
-                                           xlabel="step", title="Fig. 4 style"))
+                                           xlabel="step", title="Fig. 4 style",
+                                           references={"greedy controller": 40.0}))
+
+
+def test_learning_curves_draw_each_reference_as_a_labelled_horizontal_line():
+    from matplotlib.figure import Figure
+
+    ax = Figure().subplots()
+    draw_learning_curves(ax, {"MAISAC": [[(0, 1.0), (10, 2.0)], [(0, 3.0), (10, 4.0)]]},
+                         {"greedy controller": 95.0, "OR-Tools plan": 99.0})
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert set(lines) == {"MAISAC (2 seeds)", "greedy controller (evaluation)",
+                          "OR-Tools plan (evaluation)"}
+    np.testing.assert_array_equal(lines["MAISAC (2 seeds)"].get_ydata(), [2.0, 3.0])
+    for name, value in (("greedy controller", 95.0), ("OR-Tools plan", 99.0)):
+        assert list(lines[f"{name} (evaluation)"].get_ydata()) == [value, value]
 
 
 def bar_rows() -> list[dict]:
