@@ -11,7 +11,7 @@ from study.config import ConfigError, _one_line, _Strict
 
 class SACConfig(_Strict):
     """One AUV's SAC (Stable-Baselines3). Defaults: SB3's SAC defaults and the CQL reference
-    settings of the domain notes (§5): 2×256 networks, batch 256, γ 0.99, τ 0.005, lr 3e-4,
+    settings of CORL and d3rlpy: 2×256 networks, batch 256, γ 0.99, τ 0.005, lr 3e-4,
     automatic entropy with target −|A|."""
 
     learning_rate: float = Field(3e-4, gt=0, le=1.0)

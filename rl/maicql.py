@@ -35,7 +35,7 @@ from rl.networks import TanhGaussianActor, TwinCritic, agent_generators
 
 @dataclass(frozen=True)
 class MAICQLConfig:
-    """Defaults: the CQL reference settings of the domain notes §5 (CORL / d3rlpy)."""
+    """Defaults: the CQL reference settings of CORL and d3rlpy (docs/model.md)."""
 
     hidden: tuple[int, ...] = (256, 256)
     gamma: float = 0.99

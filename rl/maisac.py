@@ -2,7 +2,7 @@
 
 Each AUV j has its own SB3 ``SAC``: its own actor, twin critics, entropy coefficient and replay
 buffer, fed only with its own observations, actions and rewards (independent learners,
-decentralised execution). SB3 has no multi-agent loop, so this module runs one (domain notes §6):
+decentralised execution). SB3 has no multi-agent loop, so this module runs one:
 
     for every batched step of the B worlds:
         a_j = SAC_j(o_j)             (warm-up actions during the first ``learning_starts``)

@@ -97,7 +97,7 @@ class AUVConfig(_Strict):
 
 
 class EnergyConfig(_Strict):
-    """Hydrodynamic drag energy (Eqs. 3-8); REMUS-100-class defaults (domain notes §3)."""
+    """Hydrodynamic drag energy (Eqs. 3-8); REMUS-100-class defaults (docs/model.md)."""
 
     water_density: float = Field(1025.0, gt=0, le=2000, description="ρ_s, kg/m³")
     drag_coefficient: float = Field(0.42, gt=0, le=10, description="Ψ_d")
@@ -111,7 +111,7 @@ class EnergyConfig(_Strict):
 
 
 class VortexConfig(_Strict):
-    """One Lamb-Oseen vortex (domain notes §4)."""
+    """One Lamb-Oseen vortex (docs/model.md, "The ocean")."""
 
     x_m: float = Field(ge=-1e5, le=1e5)
     y_m: float = Field(ge=-1e5, le=1e5)

@@ -3,7 +3,7 @@
 Each node i holds a data backlog b_i in a buffer of θ_max; data arrive at a rate λ_i and leave
 at the transmission rate ℓ_i. A healthy node transmits at ℓ_max; a damaged one keeps only a
 fraction (its severity) of it, so its backlog grows. θ_i = θ_max − b_i is the *free* storage
-(the reading of domain notes §1: with θ as free storage Eq. 2 ranks full, slow nodes first,
+(the reading of docs/model.md: with θ as free storage Eq. 2 ranks full, slow nodes first,
 which is what the seed's text asks for).
 """
 

@@ -1,4 +1,4 @@
-"""Ocean current: a uniform background plus superposed Lamb-Oseen vortices (domain notes §4).
+"""Ocean current: a uniform background plus superposed Lamb-Oseen vortices.
 
 A Lamb-Oseen vortex centred at (x0, y0) with circulation Γ and core radius ϱ induces, at
 distance r from its centre,
