@@ -1,7 +1,7 @@
 """``nox -s bench -- env``: speed of the node-repair world, beside its peer, in one run.
 
 1. Joint steps/s of the ParallelEnv (N = 2, M = 30, turbulent) next to mpe2's
-   ``simple_spread_v3`` (N = 2, continuous actions), measured alternately in the same process;
+   ``simple_spread_v4`` (N = 2, continuous actions), measured alternately in the same process;
    target: at least 3x.
 2. Agent-steps/s of the batched core at B = 1, 64, 1024; target: at least 1,000,000 at 1024.
 3. Cost per world-step as M (and N) grows; target: linear in N·M.
@@ -53,13 +53,13 @@ def _parallel_env_stepper(env, steps: int, seed: int) -> Callable[[], int]:
 
 
 def bench_parallel_env(quick: bool) -> None:
-    from mpe2 import simple_spread_v3
+    from mpe2 import simple_spread_v4
 
     steps = 2000 if quick else 10000
     rounds = 3 if quick else 5
     ours = _parallel_env_stepper(parallel_env("turbulent", n_auvs=2, n_nodes=30), steps, 0)
     peer = _parallel_env_stepper(
-        simple_spread_v3.parallel_env(N=2, continuous_actions=True, max_cycles=10**9), steps, 0
+        simple_spread_v4.parallel_env(N=2, continuous_actions=True, max_cycles=10**9), steps, 0
     )
     ours(), peer()  # warm-up
     ours_rates, peer_rates = [], []
@@ -70,7 +70,7 @@ def bench_parallel_env(quick: bool) -> None:
     ratio = ours_rate / peer_rate
     print("== ParallelEnv joint steps/s (N = 2) ==")
     print(f"  node-repair (M = 30, turbulent) {ours_rate:12,.0f}")
-    print(f"  mpe2 simple_spread_v3           {peer_rate:12,.0f}")
+    print(f"  mpe2 simple_spread_v4           {peer_rate:12,.0f}")
     print(f"  ratio                           {ratio:12.2f}x   (target >= 3x: "
           f"{'met' if ratio >= 3 else 'NOT met'})")
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -106,13 +107,19 @@ def _train_offline(args: argparse.Namespace) -> int:
             raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
         for flag, value, zero_allowed in (("reward-scale", args.offline_reward_scale, False),
                                           ("cql-weight", args.cql_weight, True),
-                                          ("actor-lr", args.actor_lr, False)):
-            if value is not None and not (value >= 0 if zero_allowed else value > 0):
-                raise ConfigError(f"--{flag} must be {'>=' if zero_allowed else '>'} 0, "
-                                  f"got {value}")
+                                          ("actor-lr", args.actor_lr, False),
+                                          ("bc-weight", args.bc_weight, True)):
+            if value is not None and not (math.isfinite(value) and (
+                    value >= 0 if zero_allowed else value > 0)):
+                raise ConfigError(f"--{flag} must be a finite number "
+                                  f"{'>=' if zero_allowed else '>'} 0, got {value}")
+        if args.cql_target_gap is not None and not math.isfinite(args.cql_target_gap):
+            raise ConfigError(f"--cql-target-gap must be a finite number, "
+                              f"got {args.cql_target_gap}")
         fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
                   "reward_scale": args.offline_reward_scale, "cql_weight": args.cql_weight,
-                  "actor_lr": args.actor_lr,
+                  "actor_lr": args.actor_lr, "cql_target_gap": args.cql_target_gap,
+                  "bc_weight": args.bc_weight,
                   "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
                   "n_action_samples": args.n_action_samples, "precision": args.precision,
                   "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
@@ -137,8 +144,10 @@ def _gym_expert(args: argparse.Namespace) -> int:
 
     if args.steps < 1 or args.episodes < 1:
         raise ConfigError("--steps and --episodes must be >= 1")
+    if not 0.0 <= args.action_noise <= 10.0:  # also refuses nan
+        raise ConfigError(f"--action-noise must be in [0, 10], got {args.action_noise}")
     summary = make_gym_expert(args.env, args.steps, args.episodes, args.minari_id,
-                              Path(args.out), seed=args.seed)
+                              Path(args.out), seed=args.seed, action_noise=args.action_noise)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -249,6 +258,12 @@ def main(argv: list[str] | None = None) -> int:
                      help="MAICQL's conservative weight α of Eqs. 20-21 (default 5)")
     off.add_argument("--actor-lr", type=float, default=None,
                      help="MAICQL's policy learning rate (default 1e-4)")
+    off.add_argument("--cql-target-gap", type=float, default=None, metavar="TAU",
+                     help="MAICQL's Lagrangian variant: tune the penalty's scale so that the "
+                          "conservative gap approaches TAU (default: a fixed weight)")
+    off.add_argument("--bc-weight", type=float, default=None, metavar="W",
+                     help="MAICQL: add W·mean|Q|·‖π(s) − a‖² to the policy loss (TD3+BC's "
+                          "form; default 0, none)")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")
@@ -256,6 +271,9 @@ def main(argv: list[str] | None = None) -> int:
     gx.add_argument("--episodes", type=int, default=50, help="expert episodes in the dataset")
     gx.add_argument("--minari-id", required=True, help="e.g. pendulum/sac-expert-v0")
     gx.add_argument("--seed", type=int, default=0)
+    gx.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+                    help="noisy data: deterministic expert + Gaussian noise, SIGMA × the action "
+                         "half-range (0: the expert's sampled actions)")
     gx.add_argument("--out", required=True, help="folder for the expert model and summary")
     gail = sub.add_parser("train-gail", help="GAIL: discriminators + SAC generators")
     gail.add_argument("--dataset", default=None, help="expert dataset file (rl collect)")

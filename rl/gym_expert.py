@@ -6,6 +6,11 @@ expert out for ``episodes`` episodes into a Minari dataset (``data_format="arrow
 expert's deterministic mean return and a uniform-random policy's mean return as Minari's
 ``ref_max_score`` / ``ref_min_score``, so that
 ``normalised = 100·(R − R_random)/(R_expert − R_random)``.
+
+``action_noise`` σ > 0 makes noisy expert data instead: the expert's deterministic action plus
+Gaussian noise of standard deviation σ × the action space's half-range, clipped to the space
+(the noise is drawn from a generator seeded by ``seed``). The references stay the noise-free
+expert's and the random policy's returns, so a learner that removes the noise can reach 100.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ def _mean_return(env, act, episodes: int, seed: int) -> float:
 
 
 def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out_dir: Path,
-                    seed: int = 0) -> dict[str, Any]:
+                    seed: int = 0, action_noise: float = 0.0) -> dict[str, Any]:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
@@ -45,13 +50,24 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
     model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
     model.learn(steps, progress_bar=False)
     model.save(out_dir / "expert.zip")
+    space = env.action_space
+    half_range = (space.high - space.low) / 2.0
+    noise = np.random.default_rng([seed, 0x4015E])
+
+    def data_action(observation: np.ndarray) -> np.ndarray:
+        if action_noise == 0.0:
+            return model.predict(observation, deterministic=False)[0]
+        mean = model.predict(observation, deterministic=True)[0]
+        perturbed = mean + noise.normal(0.0, action_noise, size=mean.shape) * half_range
+        return np.clip(perturbed, space.low, space.high).astype(space.dtype)
+
     buffers = []
     for episode in range(episodes):
         observation, _ = env.reset(seed=10_000 + seed * 1000 + episode)
         obs, acts, rews, terms, truncs = [observation], [], [], [], []
         done = False
         while not done:
-            action = model.predict(observation, deterministic=False)[0]
+            action = data_action(observation)
             observation, reward, terminated, truncated, _ = env.step(action)
             obs.append(observation)
             acts.append(action)
@@ -66,19 +82,21 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
     expert_return = _mean_return(env, lambda o: model.predict(o, deterministic=True)[0],
                                  reference_episodes, 50_000)
     rng = np.random.default_rng(seed)
-    space = env.action_space
     random_return = _mean_return(
         env, lambda o: rng.uniform(space.low, space.high).astype(space.dtype),
         reference_episodes, 50_000)
     minari.create_dataset_from_buffers(
         dataset_id, buffers, env=env_id, eval_env=env_id,
-        algorithm_name=f"Stable-Baselines3 SAC, {steps} steps, sampled actions",
+        algorithm_name=(f"Stable-Baselines3 SAC, {steps} steps, " + (
+            f"deterministic actions + Gaussian noise σ = {action_noise} of the half-range"
+            if action_noise else "sampled actions")),
         author="auv-node-repair", author_email="none@localhost",
         code_permalink="rl/gym_expert.py", description=f"SAC expert rollouts on {env_id}",
         ref_min_score=random_return, ref_max_score=expert_return,
         data_format="arrow")
     summary = {"env": env_id, "dataset_id": dataset_id, "expert_steps": steps,
-               "episodes": episodes, "expert_return": expert_return,
+               "episodes": episodes, "action_noise": action_noise,
+               "expert_return": expert_return,
                "random_return": random_return, "reference_episodes": reference_episodes}
     write_text_atomic(out_dir / "expert.json", json.dumps(summary, indent=2))
     return summary

@@ -13,6 +13,7 @@ The update, next to the paper (its α in Eqs. 20-21 is the conservative weight, 
 
     y      = r + γ (1 − d) (min_k Q̄_k(s', a') − α_ent log π(a'|s')),   a' ~ π(·|s')
     L_Q_k  = α_cql (logsumexp_a Q_k(s, a) − Q_k(s, a_D))  +  ½ (Q_k(s, a_D) − y)²     (20, 21)
+             (Lagrangian variant: α_cql·α'·(gap_k − τ), with α' ≥ 0 ascending on the same)
     Q̄_k   ← τ Q_k + (1 − τ) Q̄_k                                                    (22, 23)
     L_π    = α_ent log π(a|s) − min_k Q_k(s, a),   a ~ π(·|s)                         (24)
     L_α    = −log α_ent · (log π(a|s) + target entropy)
@@ -43,7 +44,13 @@ class MAICQLConfig:
     critic_lr: float = 3e-4
     actor_lr: float = 1e-4
     alpha_lr: float = 3e-4
-    cql_weight: float = 5.0  # α of Eqs. 20-21, fixed (the Lagrange variant is future work)
+    cql_weight: float = 5.0  # α of Eqs. 20-21 (fixed, or scaled by α' with cql_target_gap)
+    # CQL's Lagrangian variant (Kumar et al. 2020): None keeps α fixed; a number τ scales the
+    # penalty by a learned α' ≥ 0 that rises while the gap exceeds τ and falls while it is below.
+    cql_target_gap: float | None = None
+    # A behaviour-cloning term in the policy loss, w·mean|Q|·‖tanh μ(s) − a_D‖² (TD3+BC's
+    # form, Fujimoto & Gu 2021: w = 0.4 is its α = 2.5); 0 keeps Eq. 24 as it is.
+    bc_weight: float = 0.0
     n_action_samples: int = 10
     initial_alpha: float = 1.0
     precision: str = "fp32"  # or "bf16": matmuls under CPU autocast, optimiser state in fp32
@@ -69,6 +76,10 @@ class MAICQL:
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(),
                                                  lr=config.critic_lr, fused=True)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr, fused=True)
+        # α' of the Lagrangian variant (unused with a fixed conservative weight).
+        self.log_alpha_prime = torch.zeros(n_agents, requires_grad=True)
+        self.alpha_prime_optimizer = torch.optim.Adam([self.log_alpha_prime],
+                                                      lr=config.critic_lr, fused=True)
         # Each agent's own stream for the noise of its samples (after initialisation).
         self.generators = init
 
@@ -128,7 +139,20 @@ class MAICQL:
                     candidates[critic_index].append((q.float() - log_density).view(n, b, k))
             gaps = [(torch.logsumexp(torch.cat(c, dim=2), dim=2) - q_data).mean(dim=1)
                     for c, q_data in zip(candidates, (q1, q2), strict=True)]
-        conservative = cfg.cql_weight * (gaps[0] + gaps[1])
+        gap_sum = gaps[0] + gaps[1]  # [N]
+        if cfg.cql_target_gap is None:
+            conservative = cfg.cql_weight * gap_sum
+        else:
+            # min_Q max_{α' ≥ 0} α'·w·(gap − τ) per critic: the critics see α' as a constant,
+            # α' takes a step of gradient ascent on the same term with the gaps held fixed.
+            target = 2.0 * cfg.cql_target_gap
+            alpha_prime = self.log_alpha_prime.exp().clamp(max=1e6)
+            conservative = alpha_prime.detach() * cfg.cql_weight * (gap_sum - target)
+            alpha_prime_loss = -0.5 * (alpha_prime * cfg.cql_weight
+                                       * (gap_sum.detach() - target)).sum()
+            self.alpha_prime_optimizer.zero_grad(set_to_none=True)
+            alpha_prime_loss.backward()
+            self.alpha_prime_optimizer.step()
         critic_loss = (bellman + conservative).sum()  # per-agent means, summed over agents
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -141,7 +165,13 @@ class MAICQL:
             new_act, logp = self.actor.sample(obs, self._normal(b, self.act_dim))
             q_new = torch.min(*self.critic(obs, new_act))
         logp, q_new = logp.float(), q_new.float()
-        actor_loss = (alpha * logp - q_new).mean(dim=1).sum()
+        per_agent = (alpha * logp - q_new).mean(dim=1)
+        if cfg.bc_weight > 0:
+            with autocast():
+                cloned = self.actor.deterministic(obs).float()
+            imitation = ((cloned - act) ** 2).sum(-1).mean(dim=1)
+            per_agent = per_agent + cfg.bc_weight * q_new.abs().mean(dim=1).detach() * imitation
+        actor_loss = per_agent.sum()
         self.actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_optimizer.step()
@@ -164,6 +194,7 @@ class MAICQL:
             "conservative_gap": ((gaps[0] + gaps[1]) / 2).mean().item(),
             "actor_loss": actor_loss.item() / n,
             "alpha": alpha.mean().item(),
+            "alpha_prime": self.log_alpha_prime.exp().mean().item(),
             "q_data": q1.mean().item(),
         }
 
@@ -183,6 +214,8 @@ class MAICQL:
             "actor_optimizer": self.actor_optimizer.state_dict(),
             "critic_optimizer": self.critic_optimizer.state_dict(),
             "alpha_optimizer": self.alpha_optimizer.state_dict(),
+            "log_alpha_prime": self.log_alpha_prime,
+            "alpha_prime_optimizer": self.alpha_prime_optimizer.state_dict(),
             "generators": [g.get_state() for g in self.generators],
         }
 
@@ -197,5 +230,9 @@ class MAICQL:
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
         self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        if "log_alpha_prime" in state:  # checkpoints before the Lagrangian variant lack it
+            with torch.no_grad():
+                self.log_alpha_prime.copy_(state["log_alpha_prime"])
+            self.alpha_prime_optimizer.load_state_dict(state["alpha_prime_optimizer"])
         for generator, saved in zip(self.generators, state["generators"], strict=True):
             generator.set_state(saved)

@@ -242,6 +242,8 @@ class OfflineConfig:
     reward_scale: float = 1.0  # rewards × this as the learner sees them (evaluations: true reward)
     cql_weight: float = MAICQLConfig.cql_weight  # MAICQL's conservative weight α (Eqs. 20-21)
     actor_lr: float = MAICQLConfig.actor_lr  # MAICQL's policy learning rate
+    cql_target_gap: float | None = MAICQLConfig.cql_target_gap  # None: α fixed; τ: Lagrangian
+    bc_weight: float = MAICQLConfig.bc_weight  # MAICQL's behaviour-cloning term (0: none)
     source: dict[str, Any] = field(default_factory=dict)  # what was trained on, for the record
 
 
@@ -254,7 +256,9 @@ def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: in
         return MAICQL(n_agents, obs_dim, act_dim, seeds,
                       MAICQLConfig(hidden=config.hidden, n_action_samples=config.n_action_samples,
                                    precision=config.precision, cql_weight=config.cql_weight,
-                                   actor_lr=config.actor_lr))
+                                   actor_lr=config.actor_lr,
+                                   cql_target_gap=config.cql_target_gap,
+                                   bc_weight=config.bc_weight))
     if config.algo == "bc":
         return BC(n_agents, obs_dim, act_dim, seeds, BCConfig(hidden=config.hidden))
     raise OfflineDataError(f"unknown --algo '{config.algo}' (known: {', '.join(ALGOS)})")

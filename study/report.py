@@ -380,6 +380,28 @@ def _copy_recordings(runs: StudyRuns, out_dir: Path) -> list[str]:
     return copied
 
 
+def _training_reward_note(config: dict[str, Any]) -> str:
+    """What the learners trained with, where it differs from what they are scored by."""
+    from study.reward_design import get_designed_reward
+    from study.reward_design.designed import DEFAULT_DESIGNED_REWARD
+
+    name = config.get("reward", DEFAULT_DESIGNED_REWARD)
+    if name == DEFAULT_DESIGNED_REWARD:
+        reward = "the paper's reward (Eqs. 15-19), the one every evaluation uses"
+    else:
+        description = get_designed_reward(name).description
+        reward = (f"the designed reward `{name}` ({description}), not the paper's; every "
+                  "evaluation and every number in the tables uses the paper's reward "
+                  "(Eqs. 15-19)")
+    fill = {"random": "uniform random actions",
+            "greedy": "the scripted greedy controller with noise (a demonstration warm start)"}
+    warmups = [f"{method}'s {fill[config.get('stages', {}).get(stage, {}).get('warmup', 'random')]}"
+               for stage, method in (("expert", "MAISAC"), ("gail", "GAIL"))]
+    return (f"Training reward: the MAISAC expert trained with, and its dataset (which MAICQL "
+            f"and BC learn from) records, {reward}. GAIL's generators learn from their "
+            f"discriminators. Replay buffers before learning starts: {'; '.join(warmups)}.")
+
+
 def write_report(manifest_path: Path, out_dir: Path) -> Path:
     """Write the study's report folder from its manifest; returns ``out_dir``."""
     from study.figures import metric_bars_figure
@@ -418,6 +440,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             "simulator, the optimisation reference; \"bound\" is the LP-relaxation upper bound "
             "on the planning model's net profit at reset (straight legs, no failures, no "
             "collisions), so it bounds the plan, not the simulator (docs/model.md)."),
+        Paragraph(_training_reward_note(config)),
         Heading(2, "Table I: every method, both scenarios"),
     ]
     for scenario in scenarios:

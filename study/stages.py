@@ -11,6 +11,7 @@ The learners live in ``rl/``; they are imported inside the runners, so registeri
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -126,10 +127,13 @@ def check_offline_settings(settings: dict[str, Any]) -> None:
         raise ConfigError(f"stages: unknown offline setting '{unknown[0]}' (known: "
                           f"{', '.join(known)})")
     for key, value in settings.items():
-        if key in ("reward_scale", "actor_lr", "cql_weight"):
-            zero_allowed = key == "cql_weight"  # the weight may be 0: plain SAC on the data
+        if key in ("reward_scale", "actor_lr", "cql_weight", "cql_target_gap", "bc_weight"):
+            # A weight may be 0: plain SAC on the data, or no cloning term.
+            zero_allowed = key in ("cql_weight", "bc_weight")
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    value >= 0 if zero_allowed else value > 0):
+                    math.isfinite(value)):
+                raise ConfigError(f"stages: {key} must be a finite number, got {value!r}")
+            if key != "cql_target_gap" and not (value >= 0 if zero_allowed else value > 0):
                 raise ConfigError(f"stages: {key} must be a number "
                                   f"{'>=' if zero_allowed else '>'} 0, got {value!r}")
         elif key == "precision":

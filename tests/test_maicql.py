@@ -135,3 +135,35 @@ def test_a_one_output_layer_has_the_gradients_of_its_matmul():
     x64 = x.double().requires_grad_()
     weight64 = layer.weight.detach().double().requires_grad_()
     assert torch.autograd.gradcheck(_OneColumn.apply, (x64, weight64))
+
+
+def test_lagrangian_alpha_prime_rises_above_the_target_gap_and_falls_below_it():
+    """CQL's Lagrangian variant: α' ascends on α'·w·(gap − τ), per agent."""
+    import dataclasses
+
+    batch = random_batch(2, 7)
+    fixed = MAICQL(2, OBS, ACT, [1, 2], CONFIG)
+    stats = fixed.update(batch)
+    assert torch.equal(fixed.log_alpha_prime, torch.zeros(2))  # unused with a fixed weight
+    gap = stats["conservative_gap"]
+    moved = {}
+    for tau in (gap - 50.0, gap + 50.0):  # the first step's gap is the same for both
+        learner = MAICQL(2, OBS, ACT, [1, 2], dataclasses.replace(CONFIG, cql_target_gap=tau))
+        for step in range(3):
+            learner.update(random_batch(2, 7 + step))
+        moved[tau] = learner.log_alpha_prime.detach().clone()
+    assert (moved[gap - 50.0] > 0).all()  # gap above its target: a stronger penalty
+    assert (moved[gap + 50.0] < 0).all()  # below: a weaker one
+
+
+def test_lagrangian_state_round_trips_through_state_dict():
+    import dataclasses
+
+    config = dataclasses.replace(CONFIG, cql_target_gap=1.0)
+    learner = MAICQL(1, OBS, ACT, [3], config)
+    learner.update(random_batch(1, 0))
+    copy = MAICQL(1, OBS, ACT, [4], config)
+    copy.load_state_dict(learner.state_dict())
+    assert torch.equal(copy.log_alpha_prime, learner.log_alpha_prime)
+    batch = random_batch(1, 1)
+    assert learner.update(batch) == copy.update(batch)

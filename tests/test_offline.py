@@ -206,15 +206,57 @@ def test_reward_scale_scales_only_what_the_learner_sees(project_dataset, tmp_pat
 
 def test_conservative_weight_and_actor_rate_reach_maicql(project_dataset, tmp_path):
     config = OfflineConfig(steps=1, batch_size=8, hidden=(8,), n_action_samples=2,
-                           eval_episodes=1, cql_weight=0.5, actor_lr=3e-4)
+                           eval_episodes=1, cql_weight=0.5, actor_lr=3e-4, cql_target_gap=2.0)
     learner = build(config, tmp_path, dataset=str(project_dataset)).learner
-    assert learner.config.cql_weight == 0.5
+    assert learner.config.cql_weight == 0.5 and learner.config.cql_target_gap == 2.0
     assert learner.actor_optimizer.param_groups[0]["lr"] == 3e-4
 
 
-def test_cli_rejects_a_negative_conservative_weight(project_dataset, tmp_path):
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--cql-weight", "-1"], "--cql-weight must be a finite number >= 0"),
+    (["--cql-weight", "inf"], "--cql-weight must be a finite number >= 0"),
+    (["--actor-lr", "nan"], "--actor-lr must be a finite number > 0"),
+    (["--cql-target-gap", "nan"], "--cql-target-gap must be a finite number"),
+])
+def test_cli_rejects_a_bad_conservative_setting(project_dataset, tmp_path, flags, message):
     run = subprocess.run([sys.executable, "-m", "rl", "train-offline", "--dataset",
-                          str(project_dataset), "--cql-weight", "-1", "--out", str(tmp_path)],
+                          str(project_dataset), *flags, "--out", str(tmp_path)],
                          capture_output=True, text=True)
-    assert run.returncode == 2 and "--cql-weight must be >= 0" in run.stderr
+    assert run.returncode == 2 and message in run.stderr and run.stderr.count("\n") == 1
     assert not any(tmp_path.iterdir())
+
+
+def test_gym_expert_noisy_data_is_the_deterministic_expert_plus_clipped_noise(tmp_path,
+                                                                             monkeypatch):
+    import minari
+    from stable_baselines3 import SAC
+
+    from rl.gym_expert import make_gym_expert
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    summary = make_gym_expert("Pendulum-v1", 150, 2, "test/pendulum-noisy-v0",
+                              tmp_path / "expert", seed=3, action_noise=0.5)
+    assert summary["action_noise"] == 0.5
+    expert = SAC.load(tmp_path / "expert" / "expert.zip", device="cpu")
+    dataset = minari.load_dataset("test/pendulum-noisy-v0")
+    assert "noise" in dataset.storage.metadata["algorithm_name"]
+    for episode in dataset.iterate_episodes():
+        mean = expert.predict(episode.observations[:-1], deterministic=True)[0]
+        deviation = episode.actions - mean
+        assert np.all(np.abs(episode.actions) <= 2.0)
+        inside = np.abs(episode.actions) < 2.0
+        # σ = 0.5 of the half-range 2: about 1 N·m off the mean, where nothing was clipped.
+        assert 0.6 < deviation[inside].std() < 1.4
+        assert (~inside).any()  # some noisy actions hit the bounds and were clipped there
+
+
+def test_cli_gym_expert_refuses_bad_noise_in_one_line(tmp_path):
+    for value in ("nan", "-0.1"):
+        result = subprocess.run(
+            [sys.executable, "-m", "rl", "gym-expert", "--minari-id", "test/x-v0",
+             "--out", str(tmp_path / "out"), f"--action-noise={value}"],
+            capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.startswith("error: --action-noise") and \
+            result.stderr.count("\n") == 1
+        assert not (tmp_path / "out").exists()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 import shutil
 from pathlib import Path
@@ -68,6 +69,8 @@ def test_presets_load_and_validate():
     ({"stages": {"maicql": {"precision": "fp8"}}}, "precision"),
     ({"stages": {"maicql": {"cql_weight": -1.0}}}, "cql_weight must be a number >= 0"),
     ({"stages": {"maicql": {"actor_lr": 0}}}, "actor_lr must be a number > 0"),
+    ({"stages": {"maicql": {"cql_weight": math.inf}}}, "cql_weight must be a finite number"),
+    ({"stages": {"maicql": {"cql_target_gap": math.nan}}}, "cql_target_gap must be a finite"),
     ({"stages": {"dataset": {"mixture": "golden"}}}, "mixture"),
     ({"stages": {"teleport": {}}}, "teleport"),
     ({"stages": {"expert": {"seed": 3}}}, "set by the study"),
@@ -227,7 +230,7 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     _, _, out = finished
     text = (out / "report.md").read_text()
     for needed in ("Table I", "seed paper's Table I", "Gap to the optimisation reference",
-                   "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch"):
+                   "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch", "Training reward"):
         assert needed in text, needed
     images = [re.search(r"\]\(([^)]+)\)$", line).group(1) for line in text.splitlines()
               if line.startswith("![")]
@@ -236,6 +239,19 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     assert page.count("data:image/png;base64,") == len(images)
     assert 'src="figures' not in page  # self-contained
     assert list((out / "recordings").glob("*.rrd"))
+
+
+def test_report_names_the_training_reward_and_the_warm_start():
+    from study.report import _training_reward_note
+
+    default = _training_reward_note({"reward": "seed", "stages": {}})
+    assert "the paper's reward (Eqs. 15-19)" in default and "designed" not in default
+    assert default.count("uniform random actions") == 2
+    designed = _training_reward_note({"reward": "net-profit-steps",
+                                      "stages": {"expert": {"warmup": "greedy"}}})
+    assert "designed reward `net-profit-steps`" in designed
+    assert "MAISAC's the scripted greedy controller with noise" in designed
+    assert "GAIL's uniform random actions" in designed
 
 
 def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path):
