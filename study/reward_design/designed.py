@@ -178,8 +178,8 @@ def reward(state):
 register_designed_reward(DesignedReward(
     name=NET_PROFIT_STEPS_REWARD,
     source=NET_PROFIT_STEPS_SOURCE,
-    description="Eq. 10's net profit as it accrues (×10: repair-rate gains, energy, "
-                "collisions) plus the seed's R3 and R4",
+    description="Eq. 10's net profit paid as it accrues, ×10 (the team's repair-rate gains, "
+                "energy, collisions), plus the seed's R3 and R4",
     origin="built-in: the seed paper's Eq. 10 and Eqs. 17-18, measured (docs/model.md)",
     trusted=True,
 ))
