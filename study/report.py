@@ -390,7 +390,7 @@ def _training_reward_note(config: dict[str, Any]) -> str:
         reward = "the paper's reward (Eqs. 15-19), the one every evaluation uses"
     else:
         description = get_designed_reward(name).description
-        reward = (f"the designed reward `{name}` ({description}), not the paper's; every "
+        reward = (f"the designed reward `{name}` — {description} — not the paper's; every "
                   "evaluation and every number in the tables uses the paper's reward "
                   "(Eqs. 15-19)")
     fill = {"random": "uniform random actions",
