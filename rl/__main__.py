@@ -262,8 +262,8 @@ def main(argv: list[str] | None = None) -> int:
                      help="MAICQL's Lagrangian variant: tune the penalty's scale so that the "
                           "conservative gap approaches TAU (default: a fixed weight)")
     off.add_argument("--bc-weight", type=float, default=None, metavar="W",
-                     help="MAICQL: add W·mean|Q|·‖π(s) − a‖² to the policy loss (TD3+BC's "
-                          "form; default 0, none)")
+                     help="MAICQL: the cloning term W·mean|Q|·‖π(s) − a‖² in the policy loss "
+                          "(TD3+BC's form; default 0.4; 0: the paper's Eq. 24 alone)")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")

@@ -16,6 +16,7 @@ The update, next to the paper (its α in Eqs. 20-21 is the conservative weight, 
              (Lagrangian variant: α_cql·α'·(gap_k − τ), with α' ≥ 0 ascending on the same)
     Q̄_k   ← τ Q_k + (1 − τ) Q̄_k                                                    (22, 23)
     L_π    = α_ent log π(a|s) − min_k Q_k(s, a),   a ~ π(·|s)                         (24)
+             + w_bc · mean|Q| · ‖tanh μ(s) − a_D‖²   (a cloning term; w_bc = 0: Eq. 24 alone)
     L_α    = −log α_ent · (log π(a|s) + target entropy)
 
 logsumexp over actions is estimated by importance sampling (CQL(H)): K uniform actions with
@@ -49,8 +50,9 @@ class MAICQLConfig:
     # penalty by a learned α' ≥ 0 that rises while the gap exceeds τ and falls while it is below.
     cql_target_gap: float | None = None
     # A behaviour-cloning term in the policy loss, w·mean|Q|·‖tanh μ(s) − a_D‖² (TD3+BC's
-    # form, Fujimoto & Gu 2021: w = 0.4 is its α = 2.5); 0 keeps Eq. 24 as it is.
-    bc_weight: float = 0.0
+    # form, Fujimoto & Gu 2021: w = 0.4 is its α = 2.5). Without it, on noisy expert data a
+    # third of the episodes failed outright (docs/model.md); 0 restores Eq. 24 exactly.
+    bc_weight: float = 0.4
     n_action_samples: int = 10
     initial_alpha: float = 1.0
     precision: str = "fp32"  # or "bf16": matmuls under CPU autocast, optimiser state in fp32

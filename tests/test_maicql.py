@@ -167,3 +167,18 @@ def test_lagrangian_state_round_trips_through_state_dict():
     assert torch.equal(copy.log_alpha_prime, learner.log_alpha_prime)
     batch = random_batch(1, 1)
     assert learner.update(batch) == copy.update(batch)
+
+
+def test_the_cloning_term_pulls_the_policy_towards_the_data_actions():
+    import dataclasses
+
+    batch = random_batch(2, 3)
+    batch["actions"] = torch.full_like(batch["actions"], 0.9)
+    distances = {}
+    for weight in (0.0, 50.0):
+        config = dataclasses.replace(CONFIG, bc_weight=weight, actor_lr=1e-2)
+        learner = MAICQL(2, OBS, ACT, [5, 6], config)
+        for _ in range(30):
+            learner.update(batch)
+        distances[weight] = (learner.act(batch["observations"]) - 0.9).abs().mean(dim=(1, 2))
+    assert (distances[50.0] < 0.5 * distances[0.0]).all()  # per agent

@@ -26,26 +26,14 @@ from pathlib import Path
 DEFAULT_DESIGNED_REWARD = "seed"
 DESIGNED_REWARD_FILE = "designed_reward.json"
 
-SEED_REWARD_SOURCE = '''\
-import numpy as np
-
-# The seed's weights (Eqs. 15-18) and the project's normalisations (docs/model.md).
-ENERGY_WEIGHT = 2.0
-ENERGY_SCALE_J = 100.0
-REPAIR_WEIGHT = 5.0
+# R3 and R4 (Eqs. 17-18) as every built-in reward computes them: one text, shared.
+_SAFETY_AND_APPROACH_WEIGHTS = '''\
 COLLISION_WEIGHT = 2.0
 PRIORITY_WEIGHT = 1.0
 PRIORITY_OFFSET_M = 1.0
 PRIORITY_RADIUS_M = 30.0
-
-
-def reward(state):
-    # R1 (Eq. 15): this step's energy, normalised to about one cruise step.
-    r1 = -ENERGY_WEIGHT * state["energy_j"] / ENERGY_SCALE_J
-    # R2 (Eq. 16): the team repair rate as a level, every step; the step that ends the
-    # episode also pays the level of the steps it saved, so finishing never loses to loitering.
-    mu = state["repair_rate"]
-    r2 = REPAIR_WEIGHT * mu * (1.0 + state["terminated"] * state["steps_left"])
+'''
+_SAFETY_AND_APPROACH_TERMS = '''\
     # R3 (Eq. 17) read as min(d, d_s)/d_s - 1, averaged over the other AUVs (inf: itself).
     distance = state["pair_distance"]
     safety = state["safety_distance_m"]
@@ -54,8 +42,33 @@ def reward(state):
     # R4 (Eq. 18): 1/(D + o) within d_r of the target being approached.
     d = state["target_distance"]
     r4 = np.where(d <= PRIORITY_RADIUS_M, PRIORITY_WEIGHT / (d + PRIORITY_OFFSET_M), 0.0)
-    return r1 + r2 + r3 + r4
 '''
+
+
+def paper_reward_source(energy_weight: float = 2.0) -> str:
+    """The seed paper's final reward (Eqs. 15-19) as designed-reward source, with R1's weight
+    ``energy_weight`` (the paper's: 2)."""
+    return f'''\
+import numpy as np
+
+# The seed's weights (Eqs. 15-18) and the project's normalisations (docs/model.md).
+ENERGY_WEIGHT = {energy_weight!r}
+ENERGY_SCALE_J = 100.0
+REPAIR_WEIGHT = 5.0
+{_SAFETY_AND_APPROACH_WEIGHTS}
+
+def reward(state):
+    # R1 (Eq. 15): this step's energy, normalised to about one cruise step.
+    r1 = -ENERGY_WEIGHT * state["energy_j"] / ENERGY_SCALE_J
+    # R2 (Eq. 16): the team repair rate as a level, every step; the step that ends the
+    # episode also pays the level of the steps it saved, so finishing never loses to loitering.
+    mu = state["repair_rate"]
+    r2 = REPAIR_WEIGHT * mu * (1.0 + state["terminated"] * state["steps_left"])
+{_SAFETY_AND_APPROACH_TERMS}    return r1 + r2 + r3 + r4
+'''
+
+
+SEED_REWARD_SOURCE = paper_reward_source()
 
 
 @dataclass(frozen=True)
@@ -134,7 +147,7 @@ register_designed_reward(DesignedReward(
 LIGHT_ENERGY_REWARD = "seed-light-energy"
 register_designed_reward(DesignedReward(
     name=LIGHT_ENERGY_REWARD,
-    source=SEED_REWARD_SOURCE.replace("ENERGY_WEIGHT = 2.0", "ENERGY_WEIGHT = 0.2"),
+    source=paper_reward_source(energy_weight=0.2),
     description="Eqs. 15-19 with the energy weight 0.2 instead of the seed's 2",
     origin="built-in: the seed paper's Eqs. 15-19, energy weight lowered after measuring "
            "(docs/model.md)",
@@ -147,19 +160,16 @@ register_designed_reward(DesignedReward(
 # step: the few units by which one action beats another drown in that. Paying each gain of the
 # repair rate once, at Eq. 10's prices ×10, keeps what a repair is worth and removes both.
 NET_PROFIT_STEPS_REWARD = "net-profit-steps"
-NET_PROFIT_STEPS_SOURCE = '''\
+NET_PROFIT_STEPS_SOURCE = f'''\
 import numpy as np
 
-# Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10).
+# Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10); the seed's
+# weights of R3 and R4.
 SCALE = 10.0
 DELTA = 100.0  # per unit of team repair rate
 OMEGA_PER_KJ = 0.1  # per kJ of energy
 SIGMA = 5.0  # per collision
-COLLISION_WEIGHT = 2.0  # R3 (Eq. 17), the seed's weight
-PRIORITY_WEIGHT = 1.0  # R4 (Eq. 18), the seed's weight
-PRIORITY_OFFSET_M = 1.0
-PRIORITY_RADIUS_M = 30.0
-
+{_SAFETY_AND_APPROACH_WEIGHTS}
 
 def reward(state):
     # The team's repair-rate gain this step, paid to every AUV (R2's team reading); a drop
@@ -167,13 +177,7 @@ def reward(state):
     gain = np.maximum(state["repair_rate"] - state["repair_rate_previous"], 0.0)
     profit = (DELTA * gain - OMEGA_PER_KJ * state["energy_j"] / 1000.0
               - SIGMA * state["new_collisions"])
-    distance = state["pair_distance"]
-    safety = state["safety_distance_m"]
-    closeness = (np.minimum(distance, safety) / safety - 1.0).sum(axis=2)
-    r3 = COLLISION_WEIGHT * closeness / max(distance.shape[1] - 1, 1)
-    d = state["target_distance"]
-    r4 = np.where(d <= PRIORITY_RADIUS_M, PRIORITY_WEIGHT / (d + PRIORITY_OFFSET_M), 0.0)
-    return SCALE * profit + r3 + r4
+{_SAFETY_AND_APPROACH_TERMS}    return SCALE * profit + r3 + r4
 '''
 register_designed_reward(DesignedReward(
     name=NET_PROFIT_STEPS_REWARD,
