@@ -495,7 +495,7 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                 o[10] = 1.0 - _transmission_rate(s, p, b, m) / p.rate_max
                 dx = s.node_position[b, m, 0] - x
                 dy = s.node_position[b, m, 1] - y
-                distance = math.sqrt(dx * dx + dy * dy)
+                distance = _node_distance(s, b, j, m)
                 o[16] = dx / distance if distance > 0.0 else 0.0
                 o[17] = dy / distance if distance > 0.0 else 0.0
                 o[18] = distance / p.priority_radius
