@@ -342,6 +342,35 @@ REQUIRED = {
 }
 
 
+def _parse_metadata(path: Path, entry: np.ndarray | None) -> dict[str, Any]:
+    if entry is None:
+        raise DatasetError(f"{path}: no metadata entry: not a {FORMAT} file")
+    try:
+        metadata = json.loads(str(entry))
+    except json.JSONDecodeError:
+        raise DatasetError(f"{path}: the metadata entry is not valid JSON") from None
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT or metadata.get(
+            "version") != VERSION:
+        found = metadata if isinstance(metadata, dict) else {}
+        raise DatasetError(f"{path}: format {found.get('format')!r} version "
+                           f"{found.get('version')!r}, expected {FORMAT!r} {VERSION}")
+    return metadata
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """A dataset file's metadata alone (its arrays are neither read nor checked)."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such dataset file")
+    try:
+        with path.open("rb") as handle, np.load(handle, allow_pickle=False) as data:
+            entry = data["metadata"] if "metadata" in data.files else None
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError) as err:
+        raise DatasetError(f"{path}: not a readable dataset (truncated or corrupted?): "
+                           f"{type(err).__name__}") from None
+    return _parse_metadata(path, entry)
+
+
 def load_dataset(path: Path) -> Dataset:
     """Read and validate a dataset; ``DatasetError`` (one line, naming the file) if unusable."""
     path = Path(path)
@@ -355,15 +384,7 @@ def load_dataset(path: Path) -> Dataset:
         raise DatasetError(f"{path}: not a readable dataset (truncated or corrupted?): "
                            f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
                            ) from None
-    if "metadata" not in arrays:
-        raise DatasetError(f"{path}: no metadata entry: not a {FORMAT} file")
-    try:
-        metadata = json.loads(str(arrays.pop("metadata")))
-    except json.JSONDecodeError:
-        raise DatasetError(f"{path}: the metadata entry is not valid JSON") from None
-    if metadata.get("format") != FORMAT or metadata.get("version") != VERSION:
-        raise DatasetError(f"{path}: format {metadata.get('format')!r} version "
-                           f"{metadata.get('version')!r}, expected {FORMAT!r} {VERSION}")
+    metadata = _parse_metadata(path, arrays.pop("metadata", None))
     for key, (dtype, ndim) in REQUIRED.items():
         if key not in arrays:
             raise DatasetError(f"{path}: missing array '{key}'")

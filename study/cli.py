@@ -96,11 +96,12 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from study.report import write_report
+    from study.results import ResultsError
 
     manifest = Path(args.runs) / args.name / "manifest.json"
     try:
         out_dir = write_report(manifest, Path(args.out) / args.name)
-    except FileNotFoundError as err:
+    except (FileNotFoundError, ResultsError) as err:
         raise ConfigError(str(err)) from None
     print(f"wrote {out_dir / 'report.md'}")
     return 0

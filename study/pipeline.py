@@ -47,7 +47,8 @@ from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
 from study.registry import StageContext, get_method, get_stage, method_names, stages_for
 
-STUDY_PRESETS = ("smoke", "quick", "paper")
+STUDY_PRESETS = ("smoke", "quick", "paper", "ladder")
+DATASET_STAGE = "dataset"  # the stage whose data the offline learners read (one per mixture)
 EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 
 
@@ -68,6 +69,10 @@ class StudyConfig(_Strict):
         default_factory=dict, description="scenario overrides applied to every scenario")
     stages: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="settings per stage: expert, dataset, maicql, bc, gail")
+    mixtures: tuple[str, ...] = Field(
+        (), description="the data ladder: the dataset stage and every stage that learns from "
+        "its data run once per mixture (rl.dataset.MIXTURES); empty: one dataset, of "
+        "stages.dataset.mixture")
     reward: str = Field(
         "seed", description="the designed reward the expert trains with and the dataset "
         "records: 'seed' (Eqs. 15-19) or a `python -m study design-reward` output folder")
@@ -95,6 +100,25 @@ class StudyConfig(_Strict):
         if len(set(value)) != len(value):
             raise ValueError("a seed is named twice")
         return value
+
+    @field_validator("mixtures")
+    @classmethod
+    def _known_mixtures(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        from rl.dataset import MIXTURES
+
+        unknown = [m for m in value if m not in MIXTURES]
+        if unknown:
+            raise ValueError(f"unknown mixture {unknown[0]!r} (known: {', '.join(MIXTURES)})")
+        if len(set(value)) != len(value):
+            raise ValueError("a mixture is named twice")
+        return value
+
+    @model_validator(mode="after")
+    def _one_mixture_setting(self) -> StudyConfig:
+        if self.mixtures and "mixture" in self.stages.get(DATASET_STAGE, {}):
+            raise ValueError("stages.dataset.mixture and mixtures both set: the ladder's "
+                             "mixtures replace the dataset stage's one mixture")
+        return self
 
     @model_validator(mode="after")
     def _recorded_within_episodes(self) -> StudyConfig:
@@ -198,49 +222,101 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
 
 
+def _data_stages(stage_names: Sequence[str]) -> set[str]:
+    """The dataset stage and every stage that reads its data, directly or not."""
+    data: set[str] = set()
+    for stage in stage_names:  # upstream stages first
+        if stage == DATASET_STAGE or any(n in data for n in get_stage(stage).needs):
+            data.add(stage)
+    return data
+
+
 def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
-    """Every job of the study, upstream jobs first."""
+    """Every job of the study, upstream jobs first.
+
+    With ``mixtures`` (the data ladder) the data stages — the dataset and every learner that
+    reads it — and the evaluations of the methods they train run once per mixture; their keys
+    and labels name it. Without, no key or label names a mixture (the keys of studies from
+    before the ladder stay the same)."""
     scenarios = config.check()
     study_dir = Path(runs_root) / config.name
     jobs: list[Job] = []
     stage_names = stages_for(config.methods)
+    data_stages = _data_stages(stage_names)
+    mixtures: tuple[str | None, ...] = config.mixtures or (None,)
     reward_digest = _designed_reward_digest(config.reward)
     for scenario_name, scenario in scenarios.items():
         scenario_json = scenario.model_dump(mode="json")
         for seed in config.seeds:
-            made: dict[str, Job] = {}  # stage → its job for this scenario and seed
+            made: dict[tuple[str, str | None], Job] = {}  # (stage, mixture) → its job
             for stage in stage_names:
                 spec_ = get_stage(stage)
-                upstream = {name: made[name] for name in spec_.needs}
-                spec = {"stage": stage, "settings": config.stages.get(stage, {}),
-                        "scenario": scenario_json, "scenario_source": scenario_name,
-                        "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
-                if spec_.uses_reward:  # the reward's source, not its name, decides
-                    spec["reward"] = reward_digest
-                key = f"{slug(scenario_name)}-seed{seed}-{_digest(spec)}"
-                context = StageContext(
-                    stage=stage, scenario=scenario, scenario_source=scenario_name,
-                    overrides=dict(config.overrides), seed=seed,
-                    settings=dict(config.stages.get(stage, {})),
-                    inputs={n: j.out_dir for n, j in upstream.items()},
-                    out_dir=study_dir / stage / key, reward=config.reward)
-                made[stage] = Job(key, stage, f"{stage} / {scenario_name} / seed {seed}",
-                                  tuple(j.key for j in upstream.values()), context, spec)
-                jobs.append(made[stage])
+                for mixture in mixtures if stage in data_stages else (None,):
+                    upstream = {name: made[(name, mixture if name in data_stages else None)]
+                                for name in spec_.needs}
+                    settings = dict(config.stages.get(stage, {}))
+                    if mixture is not None and stage == DATASET_STAGE:
+                        settings["mixture"] = mixture
+                    spec = {"stage": stage, "settings": settings,
+                            "scenario": scenario_json, "scenario_source": scenario_name,
+                            "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
+                    if spec_.uses_reward:  # the reward's source, not its name, decides
+                        spec["reward"] = reward_digest
+                    if mixture is not None:
+                        spec["mixture"] = mixture
+                    where = _where(scenario_name, mixture)
+                    key = f"{slug(where)}-seed{seed}-{_digest(spec)}"
+                    context = StageContext(
+                        stage=stage, scenario=scenario, scenario_source=scenario_name,
+                        overrides=dict(config.overrides), seed=seed, settings=settings,
+                        inputs={n: j.out_dir for n, j in upstream.items()},
+                        out_dir=study_dir / stage / key, reward=config.reward)
+                    made[(stage, mixture)] = Job(
+                        key, stage, f"{stage} / {where.replace('|', ' / ')} / seed {seed}",
+                        tuple(j.key for j in upstream.values()), context, spec)
+                    jobs.append(made[(stage, mixture)])
             for method in config.methods:
-                needs = {name: made[name] for name in get_method(method).needs}
-                recorded = config.recorded_episodes if seed == config.seeds[0] else 0
-                spec = {"stage": "evaluate", "method": method, "scenario": scenario_json,
-                        "scenario_source": scenario_name, "seed": seed,
-                        "episodes": config.episodes, "recorded": recorded,
-                        "inputs": {n: j.key for n, j in needs.items()}}
-                key = f"{slug(method)}-{slug(scenario_name)}-seed{seed}-{_digest(spec)}"
-                context = EvaluationContext(method, scenario, seed, config.episodes, recorded,
-                                            {n: j.out_dir for n, j in needs.items()},
-                                            study_dir / "evaluate" / key)
-                jobs.append(Job(key, "evaluate", f"evaluate {method} / {scenario_name} / seed "
-                                f"{seed}", tuple(j.key for j in needs.values()), context, spec))
+                needs_names = get_method(method).needs
+                reads_data = any(n in data_stages for n in needs_names)
+                for mixture in mixtures if reads_data else (None,):
+                    needs = {name: made[(name, mixture if name in data_stages else None)]
+                             for name in needs_names}
+                    recorded = config.recorded_episodes if seed == config.seeds[0] else 0
+                    spec = {"stage": "evaluate", "method": method, "scenario": scenario_json,
+                            "scenario_source": scenario_name, "seed": seed,
+                            "episodes": config.episodes, "recorded": recorded,
+                            "inputs": {n: j.key for n, j in needs.items()}}
+                    if mixture is not None:
+                        spec["mixture"] = mixture
+                    where = _where(scenario_name, mixture)
+                    key = f"{slug(method)}-{slug(where)}-seed{seed}-{_digest(spec)}"
+                    context = EvaluationContext(method, scenario, seed, config.episodes,
+                                                recorded,
+                                                {n: j.out_dir for n, j in needs.items()},
+                                                study_dir / "evaluate" / key)
+                    jobs.append(Job(key, "evaluate",
+                                    f"evaluate {method} / {where.replace('|', ' / ')} / seed "
+                                    f"{seed}", tuple(j.key for j in needs.values()), context,
+                                    spec))
     return jobs
+
+
+def _where(scenario: str, mixture: str | None) -> str:
+    return scenario if mixture is None else f"{scenario}|{mixture}"
+
+
+def job_mixture(job: Job, config: StudyConfig) -> str:
+    """The dataset mixture a job's data came from: the ladder's, else the dataset stage's
+    setting for every job that reads the data; '' for a job that reads none."""
+    if "mixture" in job.spec:
+        return job.spec["mixture"]
+    stage_names = stages_for(config.methods)
+    data_stages = _data_stages(stage_names)
+    names = (get_method(job.context.method).needs if isinstance(job.context, EvaluationContext)
+             else (job.stage,))
+    if any(n in data_stages for n in names):
+        return config.stages.get(DATASET_STAGE, {}).get("mixture", "expert")
+    return ""
 
 
 def _designed_reward_digest(name: str) -> str:
@@ -342,6 +418,7 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
                   "folder": str(j.out_dir.relative_to(study_dir)),
                   "method": getattr(j.context, "method", None),
                   "scenario": j.spec["scenario_source"],
+                  "mixture": job_mixture(j, config),
                   "seed": j.context.seed} for j in jobs],
     }
     write_text_atomic(path, json.dumps(manifest, indent=2))

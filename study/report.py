@@ -21,21 +21,26 @@ import platform
 import re
 import shutil
 import subprocess
-from collections import defaultdict
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import pandas as pd
 
 from study.config import load_scenario
 from study.io import csv_text, write_text_atomic
 from study.metrics import METRIC_NAMES
-from study.pipeline import EPISODE_COLUMNS, slug
-from study.stats import bootstrap_iqm
+from study.pipeline import slug
+from study.results import (
+    EPISODE_FRAME_COLUMNS,
+    PER_SEED_COLUMNS,
+    StudyResults,
+    load_results,
+    write_frame,
+)
 
-RESULT_COLUMNS = ("method", "scenario", "seed", *METRIC_NAMES, "episodes")
+RESULT_COLUMNS = PER_SEED_COLUMNS
 
 COLUMN_TITLES = {
     "cumulative_reward": "Cumulative reward",
@@ -157,16 +162,35 @@ def to_html(blocks: list[Block], title: str, folder: Path) -> str:
 
 @dataclass
 class StudyRuns:
-    """What the jobs of one study wrote, indexed for the report."""
+    """What the jobs of one study wrote (``study.results``), indexed for the report."""
 
-    study_dir: Path
-    config: dict[str, Any]
+    results: StudyResults
     scenario_toml: dict[str, str]
-    # (method, scenario) → {seed: [episode metrics]}
-    episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]]
-    evaluate_dirs: dict[tuple[str, str, int], Path]
+    table_mixture: str  # the mixture whose learners Table I shows ('' without a ladder)
+    evaluate_dirs: dict[tuple[str, str, int], Path]  # Table I's jobs only
     stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
     git_commit: str  # the code the study's jobs ran with ("A, then B" when resumed)
+
+    @property
+    def study_dir(self) -> Path:
+        return self.results.folder
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.results.config
+
+    @property
+    def table_episodes(self) -> pd.DataFrame:
+        """The episodes of Table I: every method, the ladder's learners on one mixture."""
+        episodes = self.results.episodes
+        return episodes[episodes["mixture"].isin(["", self.table_mixture])] if (
+            self.table_mixture) else episodes
+
+
+def table_mixture(config: dict[str, Any]) -> str:
+    """Table I shows the ladder's learners trained on the expert's data (or the first)."""
+    mixtures = config.get("mixtures") or []
+    return "" if not mixtures else ("expert" if "expert" in mixtures else mixtures[0])
 
 
 def read_runs(manifest_path: Path) -> StudyRuns:
@@ -174,22 +198,19 @@ def read_runs(manifest_path: Path) -> StudyRuns:
     if not manifest_path.exists():
         raise FileNotFoundError(f"{manifest_path}: no study manifest (run the study first)")
     manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    study_dir = manifest_path.parent
-    episodes: dict[tuple[str, str], dict[int, list[dict[str, float]]]] = defaultdict(dict)
+    results = load_results(manifest_path)
+    shown = table_mixture(results.config)
     evaluate_dirs, stage_dirs = {}, {}
-    for job in manifest["jobs"]:
-        folder = study_dir / job["folder"]
-        if not (folder / "done.json").exists():
-            raise FileNotFoundError(f"{folder}: job '{job['label']}' has not finished")
-        if job["stage"] == "evaluate":
-            episodes[(job["method"], job["scenario"])][job["seed"]] = _read_csv(
-                folder / "episodes.csv")
-            evaluate_dirs[(job["method"], job["scenario"], job["seed"])] = folder
+    for job in results.jobs.itertuples():
+        if shown and job.mixture not in ("", shown):
+            continue
+        if job.stage == "evaluate":
+            evaluate_dirs[(job.method, job.scenario, job.seed)] = Path(job.folder)
         else:
-            stage_dirs[(job["stage"], job["scenario"], job["seed"])] = folder
+            stage_dirs[(job.stage, job.scenario, job.seed)] = Path(job.folder)
     commits = manifest.get("git_commits") or [manifest.get("git_commit", "unknown")]
-    return StudyRuns(study_dir, manifest["study"], manifest["scenarios"], dict(episodes),
-                     evaluate_dirs, stage_dirs, ", then ".join(commits))
+    return StudyRuns(results, manifest["scenarios"], shown, evaluate_dirs, stage_dirs,
+                     ", then ".join(commits))
 
 
 def _read_csv(path: Path) -> list[dict[str, float]]:
@@ -202,19 +223,20 @@ def _read_csv(path: Path) -> list[dict[str, float]]:
 # ------------------------------------------------------------------ aggregates
 
 
-def score_matrix(per_seed: dict[int, list[dict[str, float]]], metric: str) -> np.ndarray:
-    """[seeds, episodes] of one metric (every seed has the same number of episodes)."""
-    return np.array([[e[metric] for e in per_seed[s]] for s in sorted(per_seed)], dtype=float)
+Aggregates = dict[tuple[str, str, str], tuple[float, float, float]]
 
 
-def aggregate(runs: StudyRuns) -> dict[tuple[str, str, str], tuple[float, float, float]]:
-    """(method, scenario, metric) → (IQM, low, high)."""
-    table = {}
-    for (method, scenario), per_seed in runs.episodes.items():
-        for metric in METRIC_NAMES:
-            table[(method, scenario, metric)] = tuple(bootstrap_iqm(
-                [score_matrix(per_seed, metric)]))
-    return table
+def aggregate(runs: StudyRuns) -> Aggregates:
+    """(method, scenario, metric) → (IQM, low, high) over Table I's episodes."""
+    table: Aggregates = {}
+    for metric in METRIC_NAMES:
+        frame = runs.results.intervals(metric, by=("method", "scenario"),
+                                       episodes=runs.table_episodes)
+        for row in frame.itertuples(index=False):
+            table[(row.method, row.scenario, metric)] = (row.iqm, row.low, row.high)
+    # Insertion order method-major, as the jobs came (the figures keep it).
+    order = list(dict.fromkeys((m, s) for m, s, _ in table))
+    return {(m, s, metric): table[(m, s, metric)] for m, s in order for metric in METRIC_NAMES}
 
 
 def _fmt(value: float) -> str:
@@ -237,17 +259,6 @@ def _cell(interval: tuple[float, float, float]) -> str:
     if low == high:
         return _fmt(point)
     return f"{_fmt(point)} [{_fmt(low)}, {_fmt(high)}]"
-
-
-def per_seed_rows(runs: StudyRuns) -> list[dict[str, Any]]:
-    rows = []
-    for (method, scenario), per_seed in runs.episodes.items():
-        for seed in sorted(per_seed):
-            episodes = per_seed[seed]
-            rows.append({"method": method, "scenario": scenario, "seed": seed,
-                         **{m: float(np.mean([e[m] for e in episodes])) for m in METRIC_NAMES},
-                         "episodes": len(episodes)})
-    return rows
 
 
 # ------------------------------------------------------------------ the report
@@ -414,12 +425,14 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     scenarios = list(config["scenarios"])
     table = aggregate(runs)
 
-    write_text_atomic(out_dir / "results.csv", csv_text(per_seed_rows(runs), RESULT_COLUMNS))
-    episode_rows = [{"method": m, "scenario": s, "seed": seed, **e}
-                    for (m, s), per_seed in runs.episodes.items()
-                    for seed in sorted(per_seed) for e in per_seed[seed]]
-    write_text_atomic(out_dir / "episodes.csv", csv_text(
-        episode_rows, ("method", "scenario", "seed", *EPISODE_COLUMNS)))
+    per_seed = runs.results.per_seed
+    episodes = runs.results.episodes
+    write_text_atomic(out_dir / "results.csv", csv_text(per_seed.to_dict("records"),
+                                                        RESULT_COLUMNS))
+    write_text_atomic(out_dir / "episodes.csv", csv_text(episodes.to_dict("records"),
+                                                         EPISODE_FRAME_COLUMNS))
+    write_frame(per_seed, out_dir / "results.parquet")
+    write_frame(episodes, out_dir / "episodes.parquet")
     shutil.copyfile(runs.study_dir / "study.toml", out_dir / "study.toml")
     for name, text in runs.scenario_toml.items():
         write_text_atomic(out_dir / "scenarios" / f"{name}.toml", text)

@@ -10,6 +10,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from study import registry
@@ -17,6 +18,7 @@ from study.cli import main
 from study.config import ConfigError
 from study.pipeline import StudyError, build_jobs, load_study, run_study
 from study.report import RESULT_COLUMNS
+from study.results import ResultsError
 
 TINY_STAGES = {
     "expert": {"steps": 120, "n_worlds": 2, "eval_episodes": 1, "checkpoint_every": 60,
@@ -221,9 +223,50 @@ def test_results_csv_has_one_row_per_method_scenario_seed(finished):
     config, _, out = finished
     lines = (out / "results.csv").read_text().splitlines()
     assert tuple(lines[0].split(",")) == RESULT_COLUMNS
-    rows = [line.split(",") for line in lines[1:]]
-    assert sorted(r[0] for r in rows) == sorted(config.methods)
-    assert all(r[1] == "calm" and r[2] == "0" for r in rows)
+    rows = [dict(zip(RESULT_COLUMNS, line.split(","), strict=True)) for line in lines[1:]]
+    assert sorted(r["method"] for r in rows) == sorted(config.methods)
+    assert all(r["scenario"] == "calm" and r["seed"] == "0" for r in rows)
+    # The learners of the dataset name its mixture; the others learnt from no dataset.
+    mixtures = {r["method"]: r["mixture"] for r in rows}
+    assert mixtures["MAICQL"] == mixtures["BC"] == "expert"
+    assert mixtures["MAISAC"] == mixtures["random"] == ""
+    # Scores normalised by the dataset's references: the expert's return is 100 on average
+    # over the reference episodes, not necessarily on these; random is near 0, finite.
+    assert all(math.isfinite(float(r["normalised_score"])) for r in rows
+               if r["method"] != "bound")
+
+
+def test_results_load_as_dataframes_from_runs_and_from_the_report(finished):
+    from study.results import load_results
+
+    config, root, out = finished
+    from_runs = load_results(root / "runs" / "tiny")
+    from_report = load_results(out)
+    assert len(from_runs.episodes) == len(config.methods) * config.episodes
+    assert list(from_runs.episodes.columns) == list(from_report.episodes.columns)
+    # The report's files hold the same numbers (to the 6 digits of the CSVs).
+    merged = from_runs.per_seed.merge(from_report.per_seed, on=["method", "scenario", "seed"])
+    assert len(merged) == len(config.methods)
+    for metric in ("repair_rate", "net_profit", "normalised_score"):  # the bound: NaN repair
+        assert np.allclose(merged[f"{metric}_x"], merged[f"{metric}_y"], rtol=1e-5,
+                           equal_nan=True), metric
+    means = from_runs.episodes.groupby("method")["repair_rate"].mean()
+    assert means["greedy controller"] > means["random"]
+    interval = from_runs.intervals("repair_rate", by=("method",))
+    row = interval[interval["method"] == "greedy controller"].iloc[0]
+    assert row["low"] <= row["iqm"] <= row["high"]
+    assert (out / "results.parquet").exists() and (out / "episodes.parquet").exists()
+
+
+def test_results_of_a_folder_without_any_is_a_one_line_error(tmp_path, capsys):
+    from study.results import ResultsError, load_results
+
+    with pytest.raises(ResultsError, match="no study results here"):
+        load_results(tmp_path)
+    assert main(["report", "--name", "nothing", "--runs", str(tmp_path), "--out",
+                 str(tmp_path / "reports")]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
+    assert not (tmp_path / "reports").exists()
 
 
 def test_report_has_the_tables_figures_and_provenance(finished):
@@ -264,8 +307,9 @@ def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path)
     assert (tmp_path / "again" / "results.csv").read_text() == \
         (root / "reports" / "tiny" / "results.csv").read_text()
     next(runs.rglob("evaluate/random-*/done.json")).unlink()
-    with pytest.raises(FileNotFoundError, match="has not finished"):
+    with pytest.raises(ResultsError, match="has not finished"):
         write_report(runs / "tiny" / "manifest.json", tmp_path / "third")
+    assert not (tmp_path / "third").exists()  # nothing written
 
 
 # ------------------------------------------------------------------ designed rewards
