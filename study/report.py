@@ -64,7 +64,7 @@ PACKAGES = ("numpy", "numba", "scipy", "torch", "stable-baselines3", "gymnasium"
             "pydantic", "ortools", "cvxpy", "highspy", "rerun-sdk", "matplotlib", "minari")
 
 ONLINE_LEARNERS = {"MAISAC": "expert", "GAIL": "gail"}  # method → stage with its curve
-OFFLINE_LEARNERS = {"MAICQL": "maicql", "BC": "bc"}
+OFFLINE_LEARNERS = {"MAICQL": "maicql", "BC": "bc", "IQL": "iql"}
 
 
 # ------------------------------------------------------------------ document blocks
@@ -487,6 +487,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         if pictures:
             blocks += [Heading(2, f"Fig. {number}: trajectories, `{scenario}`"), *pictures]
     blocks += _solver_comparison(runs, table, scenarios)
+    blocks += _data_ladder(runs, scenarios, figures)
     recordings = _copy_recordings(runs, out_dir)
     if recordings:
         blocks += [
@@ -528,3 +529,74 @@ def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Blo
                   "own benchmarks against published instances: `nox -s bench -- solvers`."),
         Table(("Method", *scenarios), rows),
     ]
+
+
+LADDER_METRICS = ("normalised_score", "repair_rate", "net_profit")
+LADDER_TITLES = {"normalised_score": "Normalised score", "repair_rate": "Repair rate",
+                 "net_profit": "Net profit"}
+
+
+def _data_ladder(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[Block]:
+    """When conservatism pays: every offline learner on every dataset mixture."""
+    from study.figures import metric_bars_figure
+
+    mixtures = list(runs.config.get("mixtures") or [])
+    if not mixtures:
+        return []
+    episodes = runs.results.episodes
+    learned = episodes[episodes["mixture"] != ""]
+    references = episodes[(episodes["mixture"] == "")
+                          & episodes["method"].isin(["MAISAC", "greedy controller",
+                                                     REFERENCE_METHOD, "random"])]
+    intervals = {metric: runs.results.intervals(metric, episodes=learned)
+                 for metric in LADDER_METRICS}
+    reference_intervals = {metric: runs.results.intervals(metric, episodes=references)
+                           for metric in LADDER_METRICS}
+    learners = list(dict.fromkeys(learned["method"]))
+    blocks: list[Block] = [
+        Heading(2, "The data ladder: when does conservatism pay?"),
+        Paragraph(
+            f"{', '.join(learners)} trained on each dataset mixture of the same expert "
+            f"({', '.join(f'`{m}`' for m in mixtures)}; `rl/dataset.py` says how each is "
+            "made) and evaluated like every other method. The normalised score is "
+            "100·(R − R_random)/(R_expert − R_random), with R the episode's cumulative reward "
+            "(the paper's reward) and the two references the dataset of the same scenario "
+            "and seed stores (the expert's and a random policy's mean return on its "
+            "reference episodes): 0 is random, 100 the expert. Cells: IQM over all episodes "
+            "of all seeds, 95% bootstrap interval (seeds, then episodes). The last rows "
+            "score the methods that learnt from no dataset on the same scale."),
+    ]
+    for scenario in scenarios:
+        rows = []
+        for mixture in mixtures:
+            for learner in learners:
+                cells = [_ladder_cell(intervals[m], learner, scenario, mixture)
+                         for m in LADDER_METRICS]
+                if any(c != "–" for c in cells):
+                    rows.append((f"`{mixture}`", learner, *cells))
+        for method in dict.fromkeys(references["method"]):
+            cells = [_ladder_cell(reference_intervals[m], method, scenario, "")
+                     for m in LADDER_METRICS]
+            rows.append(("(none)", method, *cells))
+        blocks += [Heading(3, f"Scenario `{scenario}`"),
+                   Table(("Mixture", "Method", *(LADDER_TITLES[m] for m in LADDER_METRICS)),
+                         tuple(rows))]
+    bars = [{"metric": f"{row.scenario}: normalised score", "scenario": row.mixture,
+             "method": row.method, "iqm": row.iqm, "low": row.low, "high": row.high}
+            for row in intervals["normalised_score"].itertuples(index=False)]
+    if bars:
+        metric_bars_figure(bars, figures / "ladder.png",
+                           title="Normalised score by dataset mixture (0 random, 100 expert)")
+        blocks.append(Image("figures/ladder.png", "The data ladder: each offline learner's "
+                            "normalised score (IQM, 95% bootstrap interval) on each dataset "
+                            "mixture, per scenario."))
+    return blocks
+
+
+def _ladder_cell(frame: pd.DataFrame, method: str, scenario: str, mixture: str) -> str:
+    found = frame[(frame["method"] == method) & (frame["scenario"] == scenario)
+                  & (frame["mixture"] == mixture)]
+    if found.empty:
+        return "–"
+    row = found.iloc[0]
+    return _cell((row["iqm"], row["low"], row["high"]))

@@ -79,6 +79,10 @@ def test_presets_load_and_validate():
     ({"episodes": 0}, "episodes"),
     ({"recorded_episodes": 5, "episodes": 2}, "recorded_episodes"),
     ({"overrides": {"n_auvs": -1}}, "n_auvs"),
+    ({"mixtures": ("expert", "golden")}, "unknown mixture 'golden'"),
+    ({"mixtures": ("expert", "expert")}, "a mixture is named twice"),
+    ({"mixtures": ("expert",), "stages": {**TINY_STAGES, "dataset": {"mixture": "random"}}},
+     "both set"),
 ])
 def test_invalid_study_fails_before_work_with_one_line(fields, message):
     with pytest.raises(ConfigError, match=message) as err:
@@ -115,6 +119,52 @@ def test_graph_has_one_job_per_stage_and_method_and_upstream_first(tmp_path):
         assert set(job.needs) <= seen, f"{job.label} comes before what it needs"
         seen.add(job.key)
     assert all(j.out_dir.parent.parent == tmp_path / "tiny" for j in jobs)
+
+
+def test_the_ladder_repeats_the_data_stages_per_mixture_and_nothing_else(tmp_path):
+    plain = build_jobs(tiny_study(), tmp_path)
+    ladder = build_jobs(tiny_study(mixtures=("random", "expert")), tmp_path)
+    stages = [j.stage for j in ladder]
+    assert stages.count("expert") == 1  # one expert makes every mixture
+    assert stages.count("dataset") == stages.count("maicql") == stages.count("bc") == 2
+    evaluated = [j.spec["method"] for j in ladder if j.stage == "evaluate"]
+    assert evaluated.count("MAICQL") == evaluated.count("BC") == 2
+    assert evaluated.count("MAISAC") == evaluated.count("greedy controller") == 1
+    datasets = [j for j in ladder if j.stage == "dataset"]
+    assert [j.context.settings["mixture"] for j in datasets] == ["random", "expert"]
+    assert [j.label for j in datasets] == ["dataset / calm / random / seed 0",
+                                           "dataset / calm / expert / seed 0"]
+    # Each learner reads its own mixture's dataset.
+    for job in ladder:
+        if job.stage in ("maicql", "bc"):
+            source = next(d for d in datasets if d.key in job.needs)
+            assert source.spec["mixture"] == job.spec["mixture"]
+    # Without a ladder the keys are those of a study from before it: no mixture in them.
+    assert all("mixture" not in j.spec for j in plain)
+    assert {j.key for j in plain if j.stage == "expert"} == {
+        j.key for j in ladder if j.stage == "expert"}
+
+
+@pytest.mark.slow
+def test_a_ladder_study_reports_every_learner_on_every_mixture(tmp_path):
+    config = tiny_study(name="ladder-tiny", mixtures=("random", "expert"),
+                        methods=("MAICQL", "BC", "MAISAC", "greedy controller", "random"))
+    out = run_study(config, tmp_path / "runs", tmp_path / "reports", executor="serial",
+                    progress=False)
+    from study.results import load_results
+
+    per_seed = load_results(out).per_seed
+    learned = per_seed[per_seed["mixture"] != ""]
+    assert sorted(zip(learned["method"], learned["mixture"], strict=True)) == [
+        ("BC", "expert"), ("BC", "random"), ("MAICQL", "expert"), ("MAICQL", "random")]
+    # The random policy sits near 0 on the scale its own kind of run defines (other seeds).
+    assert per_seed["normalised_score"].notna().all()
+    text = (out / "report.md").read_text()
+    assert "The data ladder" in text and "figures/ladder.png" in text
+    assert (out / "figures" / "ladder.png").stat().st_size > 1000
+    # Table I shows the learners trained on the expert mixture only: one row each.
+    table_i = text.split("### Scenario `calm`")[1].split("###")[0]
+    assert table_i.count("| MAICQL |") == 1
 
 
 def test_changing_one_stage_changes_only_its_keys_and_downstream(tmp_path):
