@@ -155,3 +155,31 @@ def test_cli_collect_bad_input_is_one_line_exit_2(expert_run, tmp_path):
     nothing = run("--expert", str(tmp_path), "--episodes", "2", "--out", str(tmp_path / "y.npz"))
     assert nothing.returncode == 2 and "no trained expert" in nothing.stderr
     assert not (tmp_path / "x.npz").exists() and not (tmp_path / "y.npz").exists()
+
+
+def test_the_metadata_alone_reads_and_a_dataset_without_references_is_refused(
+        expert_dataset, tmp_path):
+    import dataclasses
+    import json
+
+    from rl.dataset import read_metadata
+    from study.results import ResultsError, dataset_references
+
+    path = save_dataset(expert_dataset, tmp_path / "d.npz")
+    assert read_metadata(path) == load_dataset(path).metadata
+    random_return, expert_return = dataset_references(path)
+    references = expert_dataset.metadata["reference_returns"]
+    assert (random_return, expert_return) == (references["random"], references["expert"])
+    for broken, message in (({"expert": 1.0}, "no finite reference returns"),
+                            ({"expert": float("nan"), "random": 0.0}, "no finite"),
+                            ({"expert": 2.0, "random": 2.0}, "are equal")):
+        metadata = {**expert_dataset.metadata, "reference_returns": broken}
+        bad = save_dataset(dataclasses.replace(expert_dataset, metadata=metadata),
+                           tmp_path / "bad.npz")
+        with pytest.raises(ResultsError, match=message) as err:
+            dataset_references(bad)
+        assert str(bad) in str(err.value) and "\n" not in str(err.value)
+    not_ours = tmp_path / "other.npz"
+    np.savez(not_ours, metadata=np.array(json.dumps({"format": "something else"})))
+    with pytest.raises(DatasetError, match="expected 'node-repair-dataset'"):
+        read_metadata(not_ours)
