@@ -21,10 +21,15 @@ PYTHON = "3.11"
 TORCH = "torch==2.13.0"  # a local CPU wheel; a bare "torch" may pull a multi-GB CUDA build
 
 
+# What the tests last passed with (pip freeze of a venv with every extra): a fresh machine
+# installs these versions, not next year's. Refresh: the one-line command in the README.
+CONSTRAINTS = ("-c", "constraints.txt")
+
+
 def _install(session: nox.Session, *extras: str) -> None:
-    session.install(TORCH)
+    session.install(TORCH, *CONSTRAINTS)
     target = f".[{','.join(extras)}]" if extras else "."
-    session.install("-e", target)
+    session.install("-e", target, *CONSTRAINTS)
 
 
 @nox.session(python=PYTHON)
@@ -37,7 +42,7 @@ def tests(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def lint(session: nox.Session) -> None:
     """Ruff over the project."""
-    session.install("ruff>=0.6")
+    session.install("ruff>=0.6", *CONSTRAINTS)
     session.run("ruff", "check", ".")
 
 
