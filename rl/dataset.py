@@ -13,7 +13,9 @@ Layout (OG-MARL style, E episodes, T = the scenario's step limit, N AUVs, D obse
 
 plus ``metadata`` (JSON): the scenario config, the mixture and its parts, the expert's checkpoint
 SHA-256, reference returns of the expert and of a random policy (for the normalised score
-100·(R − R_random)/(R_expert − R_random)), and a SHA-256 checksum of every array. Files are
+100·(R − R_random)/(R_expert − R_random)), and a SHA-256 checksum of every array and of the
+metadata itself (format version 2; version 1 files, whose checksum covers the arrays only, are
+still read). Files are
 NumPy ``.npz``, written to a temporary file and renamed; ``load_dataset`` checks the format,
 the shapes, the dtypes and the checksum, and raises ``DatasetError`` with one line naming the
 file when anything is off — nothing is silently dropped.
@@ -45,7 +47,9 @@ from study.io import atomic_file
 from study.policies import Policy, RandomPolicy
 
 FORMAT = "node-repair-dataset"
-VERSION = 1
+# Version 2: the checksum covers the metadata too (version 1: the arrays only; still read).
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 NOISE_STD = 0.3
 MEDIUM_FRACTION = 1 / 3
 MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
@@ -315,19 +319,26 @@ def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: i
 # ------------------------------------------------------------------------------ files
 
 
-def checksum(arrays: dict[str, np.ndarray]) -> str:
+def checksum(arrays: dict[str, np.ndarray], metadata: dict[str, Any] | None = None) -> str:
+    """SHA-256 of every array (name, dtype, shape, bytes) and, from version 2 on, of the
+    metadata (canonical JSON, without its own checksum entry)."""
     digest = hashlib.sha256()
     for key in sorted(arrays):
         value = np.ascontiguousarray(arrays[key])
         digest.update(f"{key}|{value.dtype.str}|{value.shape}|".encode())
         digest.update(value.tobytes())
+    if metadata is not None:
+        described = {k: v for k, v in metadata.items() if k != "checksum"}
+        digest.update(b"metadata|" + json.dumps(described, sort_keys=True,
+                                                 separators=(",", ":")).encode())
     return digest.hexdigest()
 
 
 def save_dataset(dataset: Dataset, path: Path) -> Path:
     """Write the dataset atomically (temporary file, then rename)."""
     path = Path(path)
-    metadata = {**dataset.metadata, "checksum": checksum(dataset.arrays)}
+    metadata = {**dataset.metadata, "version": VERSION}
+    metadata["checksum"] = checksum(dataset.arrays, metadata)
     with atomic_file(path, "wb") as handle:
         np.savez(handle, metadata=np.array(json.dumps(metadata)), **dataset.arrays)
     dataset.metadata = metadata
@@ -350,10 +361,11 @@ def _parse_metadata(path: Path, entry: np.ndarray | None) -> dict[str, Any]:
     except json.JSONDecodeError:
         raise DatasetError(f"{path}: the metadata entry is not valid JSON") from None
     if not isinstance(metadata, dict) or metadata.get("format") != FORMAT or metadata.get(
-            "version") != VERSION:
+            "version") not in READABLE_VERSIONS:
         found = metadata if isinstance(metadata, dict) else {}
         raise DatasetError(f"{path}: format {found.get('format')!r} version "
-                           f"{found.get('version')!r}, expected {FORMAT!r} {VERSION}")
+                           f"{found.get('version')!r}, expected {FORMAT!r} "
+                           f"{' or '.join(map(str, READABLE_VERSIONS))}")
     return metadata
 
 
@@ -404,7 +416,8 @@ def load_dataset(path: Path) -> Dataset:
                                f"{prefix} first")
     if np.any(arrays["lengths"] < 1) or np.any(arrays["lengths"] > T):
         raise DatasetError(f"{path}: episode lengths outside 1..{T}")
-    if metadata.get("checksum") != checksum(arrays):
+    covered = metadata if metadata["version"] >= 2 else None  # version 1: arrays only
+    if metadata.get("checksum") != checksum(arrays, covered):
         raise DatasetError(f"{path}: checksum mismatch: the file was modified or corrupted")
     return Dataset(arrays, metadata)
 

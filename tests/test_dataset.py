@@ -183,3 +183,26 @@ def test_the_metadata_alone_reads_and_a_dataset_without_references_is_refused(
     np.savez(not_ours, metadata=np.array(json.dumps({"format": "something else"})))
     with pytest.raises(DatasetError, match="expected 'node-repair-dataset'"):
         read_metadata(not_ours)
+
+
+def test_the_checksum_covers_the_metadata_and_version_1_files_still_load(expert_dataset,
+                                                                         tmp_path):
+    import json
+
+    from rl.dataset import checksum
+
+    path = save_dataset(expert_dataset, tmp_path / "d.npz")
+    with np.load(path) as data:
+        arrays = {key: data[key] for key in data.files if key != "metadata"}
+        metadata = json.loads(str(data["metadata"]))
+    assert metadata["version"] == 2
+    edited = tmp_path / "edited.npz"
+    np.savez(edited, metadata=np.array(json.dumps({**metadata, "scenario_name": "turbulent"})),
+             **arrays)
+    with pytest.raises(DatasetError, match="checksum mismatch"):
+        load_dataset(edited)
+    # A version-1 file (its checksum covers the arrays only) is still read.
+    old = {**metadata, "version": 1, "checksum": checksum(arrays)}
+    version_1 = tmp_path / "v1.npz"
+    np.savez(version_1, metadata=np.array(json.dumps(old)), **arrays)
+    assert load_dataset(version_1).metadata["version"] == 1
