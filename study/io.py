@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import os
 import tempfile
@@ -56,3 +57,22 @@ def csv_text(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
         writer.writerow({c: f"{row[c]:.6g}" if isinstance(row[c], float) else row[c]
                          for c in columns})
     return buffer.getvalue()
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of one file, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def folder_checksums(folder: Path, exclude: Sequence[str] = ()) -> dict[str, str]:
+    """SHA-256 of every file under ``folder`` by its relative POSIX path, except the names in
+    ``exclude`` and unfinished temporary files (``atomic_file``'s ``.NAME.*.tmp``)."""
+    folder = Path(folder)
+    return {path.relative_to(folder).as_posix(): file_sha256(path)
+            for path in sorted(folder.rglob("*"))
+            if path.is_file() and path.name not in exclude
+            and not (path.name.startswith(".") and path.name.endswith(".tmp"))}

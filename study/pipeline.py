@@ -23,6 +23,8 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
+import sys
 import time
 import tomllib
 import traceback
@@ -43,7 +45,7 @@ from study.config import (
     load_scenario,
     scenario_to_toml,
 )
-from study.io import csv_text, write_text_atomic
+from study.io import csv_text, file_sha256, folder_checksums, write_text_atomic
 from study.metrics import METRIC_NAMES
 from study.registry import StageContext, get_method, get_stage, method_names, stages_for
 
@@ -58,8 +60,8 @@ class StudyConfig(_Strict):
     name: str = Field("quick", description="runs go to runs/<name>/, reports to reports/<name>/")
     scenarios: tuple[str, ...] = Field(("calm", "turbulent"), min_length=1)
     methods: tuple[str, ...] = Field(
-        ("MAICQL", "MAISAC", "BC", "GAIL", "OR-Tools plan", "greedy controller", "random",
-         "bound"), min_length=1)
+        ("MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan", "greedy controller",
+         "random", "bound"), min_length=1)
     seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
     episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
     recorded_episodes: int = Field(
@@ -68,7 +70,8 @@ class StudyConfig(_Strict):
     overrides: dict[str, Any] = Field(
         default_factory=dict, description="scenario overrides applied to every scenario")
     stages: dict[str, dict[str, Any]] = Field(
-        default_factory=dict, description="settings per stage: expert, dataset, maicql, bc, gail")
+        default_factory=dict,
+        description="settings per stage: expert, dataset, maicql, bc, iql, gail")
     mixtures: tuple[str, ...] = Field(
         (), description="the data ladder: the dataset stage and every stage that learns from "
         "its data run once per mixture (rl.dataset.MIXTURES); empty: one dataset, of "
@@ -209,7 +212,7 @@ class Job:
 
     @property
     def done(self) -> bool:
-        return (self.out_dir / "done.json").exists()
+        return (self.out_dir / DONE_FILE).exists()
 
 
 def _digest(spec: dict[str, Any]) -> str:
@@ -387,9 +390,54 @@ def run_job(job: Job) -> float:
         raise
     wall = time.perf_counter() - start
     (job.out_dir / "error.txt").unlink(missing_ok=True)
-    write_text_atomic(job.out_dir / "done.json", json.dumps({"wall_s": wall, "label": job.label,
-                                                             "finished": time.time()}))
+    write_text_atomic(job.out_dir / DONE_FILE, json.dumps({
+        "wall_s": wall, "label": job.label, "finished": time.time(),
+        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE,))}, indent=1))
     return wall
+
+
+DONE_FILE = "done.json"
+OUTPUTS_KEY = "outputs"  # done.json: {relative path: SHA-256} of every file the job wrote
+
+
+def changed_output(folder: Path) -> str | None:
+    """Why a finished job's outputs can no longer be trusted (a file named in its done.json
+    missing, or different), or None when they all match. A done.json from before checksums
+    were recorded gets them now (adopted: from then on they are checked)."""
+    done_path = Path(folder) / DONE_FILE
+    try:
+        done = json.loads(done_path.read_text(encoding="utf-8"))
+        recorded = done.get(OUTPUTS_KEY) if isinstance(done, dict) else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return f"{DONE_FILE} is unreadable"
+    if recorded is None:
+        done = done if isinstance(done, dict) else {}
+        done[OUTPUTS_KEY] = folder_checksums(folder, exclude=(DONE_FILE,))
+        write_text_atomic(done_path, json.dumps(done, indent=1))
+        return None
+    if not isinstance(recorded, dict):
+        return f"{DONE_FILE} records no checksums"
+    for name, digest in recorded.items():
+        path = Path(folder) / name
+        if not path.is_file():
+            return f"{name} is missing"
+        if file_sha256(path) != digest:
+            return f"{name} has changed"
+    return None
+
+
+def _verified(jobs: Sequence[Job]) -> list[str]:
+    """Check every finished job's outputs; a job whose outputs changed is cleared so that it
+    runs again. Returns one line per such job, for the user."""
+    notes = []
+    for job in jobs:
+        if not job.done:
+            continue
+        reason = changed_output(job.out_dir)
+        if reason is not None:
+            shutil.rmtree(job.out_dir)
+            notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+    return notes
 
 
 class StudyError(RuntimeError):
@@ -435,6 +483,8 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
     from study.report import write_report
 
     jobs = build_jobs(config, runs_root)
+    for note in _verified(jobs):
+        print(note, file=sys.stderr)
     manifest = write_manifest(config, jobs, runs_root)
     pending = [job for job in jobs if not job.done]
     if pending:

@@ -17,7 +17,8 @@ scenario and seed stores in its metadata (the expert's and a random policy's mea
 same episode seeds; ``rl.dataset``). 0 is random, 100 the expert. It is NaN where the study
 collected no dataset for that scenario and seed.
 
-From a runs folder (``runs/<study>/``) every number is read from the jobs' own files; from a
+From a runs folder (``runs/<study>/``) every number is read from the jobs' own files, each
+first checked against the SHA-256 its job recorded in ``done.json`` when it finished; from a
 report folder (``reports/<study>/``) from its ``episodes.parquet`` (or ``episodes.csv``).
 Anything that cannot be read gives ``ResultsError``, one line naming the file.
 """
@@ -134,7 +135,7 @@ def _from_runs(manifest_path: Path) -> StudyResults:
     for job in job_rows:
         if job["stage"] != "evaluate":
             continue
-        frame = _read_episodes(job["folder"] / "episodes.csv")
+        frame = _read_episodes(verified_file(job["folder"], "episodes.csv"))
         for column in KEYS:
             frame.insert(KEYS.index(column), column, job[column])
         parts.append(frame)
@@ -182,6 +183,30 @@ def _typed(episodes: pd.DataFrame) -> pd.DataFrame:
     return episodes.reset_index(drop=True)
 
 
+def verified_file(folder: Path, name: str) -> Path:
+    """``folder/name``, once it matches the checksum its job's done.json recorded for it."""
+    from study.io import file_sha256
+
+    path, done_path = Path(folder) / name, Path(folder) / "done.json"
+    try:
+        recorded = json.loads(done_path.read_text(encoding="utf-8")).get("outputs")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        raise ResultsError(f"{done_path}: unreadable") from None
+    if not isinstance(recorded, dict):
+        raise ResultsError(f"{done_path}: records no checksums of the job's outputs (it "
+                           "finished before they were recorded): run the study again, which "
+                           "checks and records them")
+    if name not in recorded:
+        raise ResultsError(f"{path}: its job did not write it")
+    if not path.is_file():
+        raise ResultsError(f"{path}: missing since its job finished: run the study again to "
+                           "redo the job")
+    if file_sha256(path) != recorded[name]:
+        raise ResultsError(f"{path}: changed since its job finished (checksum mismatch): run "
+                           "the study again to redo the job")
+    return path
+
+
 def _read_episodes(path: Path) -> pd.DataFrame:
     try:
         frame = pd.read_csv(path)
@@ -207,7 +232,8 @@ def _dataset_references(jobs: pd.DataFrame) -> dict[tuple[str, int], tuple[float
     for job in jobs[jobs["stage"] == DATASET_STAGE].itertuples():
         key = (job.scenario, job.seed)
         if key not in references:
-            references[key] = dataset_references(Path(job.folder) / DATASET_FILE)
+            references[key] = dataset_references(verified_file(Path(job.folder),
+                                                               DATASET_FILE))
     return references
 
 

@@ -59,10 +59,16 @@ def test_presets_load_and_validate():
     for preset in ("smoke", "quick", "paper"):
         config = load_study(preset)
         assert config.name == preset
-        assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "GAIL", "OR-Tools plan",
+        assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan",
                                        "greedy controller", "random", "bound"}
     assert len(load_study("quick").seeds) >= 3 and load_study("quick").episodes >= 10
     assert len(load_study("paper").seeds) >= 5 and load_study("paper").episodes >= 10
+    ladder = load_study("ladder")
+    from rl.dataset import MIXTURES
+
+    assert set(ladder.mixtures) == set(MIXTURES) and len(ladder.seeds) >= 3
+    assert {"MAICQL", "BC", "IQL"} <= set(ladder.methods)
+    assert set(ladder.scenarios) == {"calm", "turbulent"}
 
 
 @pytest.mark.parametrize(("fields", "message"), [
@@ -360,6 +366,58 @@ def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path)
     with pytest.raises(ResultsError, match="has not finished"):
         write_report(runs / "tiny" / "manifest.json", tmp_path / "third")
     assert not (tmp_path / "third").exists()  # nothing written
+
+
+@pytest.mark.parametrize("damage", ["edit", "garble", "delete"])
+def test_a_finished_jobs_changed_output_is_refused_then_redone(finished, tmp_path, damage,
+                                                               capsys):
+    from study.report import write_report
+
+    config, root, _ = finished
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    episodes = next(runs.rglob("evaluate/random-*/episodes.csv"))
+    original = episodes.read_text()
+    if damage == "edit":  # one changed number
+        lines = original.splitlines()
+        fields = lines[1].split(",")
+        fields[3] = "0.533"
+        episodes.write_text("\n".join([lines[0], ",".join(fields), *lines[2:]]) + "\n")
+    elif damage == "garble":
+        episodes.write_bytes(b"\x00\xff garbage")
+    else:
+        episodes.unlink()
+    with pytest.raises(ResultsError, match="since its job finished") as err:
+        write_report(runs / "tiny" / "manifest.json", tmp_path / "report")
+    assert "\n" not in str(err.value) and not (tmp_path / "report").exists()
+    # The study notices, says so, runs that job again and gets the same numbers.
+    run_study(config, runs, tmp_path / "reports", executor="serial", progress=False)
+    assert "evaluate random / calm / seed 0" in capsys.readouterr().err
+    assert episodes.read_text() == original
+    assert (tmp_path / "reports" / "tiny" / "results.csv").read_text() == \
+        (root / "reports" / "tiny" / "results.csv").read_text()
+
+
+def test_a_done_json_without_checksums_is_adopted_by_the_study(finished, tmp_path):
+    from study.report import write_report
+
+    config, root, _ = finished
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    for done in runs.rglob("done.json"):  # as a study from before checksums left them
+        record = json.loads(done.read_text())
+        del record["outputs"]
+        done.write_text(json.dumps(record))
+    with pytest.raises(ResultsError, match="records no checksums"):
+        write_report(runs / "tiny" / "manifest.json", tmp_path / "report")
+    def outputs() -> dict[Path, int]:
+        return {p: p.stat().st_mtime_ns for p in runs.rglob("*")
+                if p.is_file() and p.name not in ("done.json", "manifest.json", "study.toml")}
+
+    before = outputs()
+    run_study(config, runs, tmp_path / "reports", executor="serial", progress=False)
+    assert outputs() == before  # nothing ran again
+    assert all("outputs" in json.loads(d.read_text()) for d in runs.rglob("done.json"))
 
 
 # ------------------------------------------------------------------ designed rewards
