@@ -6,7 +6,8 @@ skipped; independent jobs still run, so one failure loses no finished or unrelat
 
 - ``serial``: one job at a time in this process (debugging, tests).
 - ``process`` (the default): a pool of worker processes started with ``spawn`` (no state forked
-  from the parent), one job per worker at a time.
+  from the parent), one job per worker at a time. A worker exits as soon as the study process
+  is gone, however it died (``_exit_with_parent``).
 - ``ray``: ``ray.remote`` tasks of one CPU each, on a local Ray instance or the cluster at
   ``--address``. Jobs read and write their folders under ``runs/``, so on a cluster that folder
   must be on storage every node sees. Ray is an optional extra: ``pip install -e .[ray]``.
@@ -15,7 +16,9 @@ skipped; independent jobs still run, so one failure loses no finished or unrelat
 from __future__ import annotations
 
 import multiprocessing
+import multiprocessing.connection
 import os
+import threading
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -59,9 +62,43 @@ class SerialBackend:
         return [(h, self._results.pop(h)) for h in handles]
 
 
+PARENT_GONE_EXIT = 75  # a worker's exit status when the study process died under it
+
+
+def _exit_with_parent() -> None:
+    """Start a daemon thread that ends this worker the moment its parent (the study) is gone.
+
+    A pool's workers otherwise outlive a killed study (SIGKILL, the OOM killer): they finish
+    their in-flight jobs and then wait for work forever, and multiprocessing's resource tracker
+    waits for them. The thread blocks on ``multiprocessing.parent_process().sentinel``: with
+    ``spawn`` on POSIX, the read end of a pipe whose only write end the parent holds until the
+    worker has exited, so it reaches EOF exactly when the parent dies (on Windows: a handle on
+    the parent process). No polling, no platform branch. ``os._exit`` ends the job where it is:
+    its outputs are written to temporary files and renamed (``study.io``) and ``done.json``
+    last, so the job counts as unfinished and runs again on the next ``study`` invocation, like
+    any killed job. The resource tracker exits by itself once the study and every worker closed
+    their ends of its pipe. (The thread needs the GIL: a job inside C code that holds it exits
+    when that call returns; torch and the compiled kernels release it.)
+
+    Not ``prctl(PR_SET_PDEATHSIG)``: Linux only, and it fires when the *thread* that spawned the
+    worker exits, not the process. Not polling ``os.getppid()``: a delay per poll, and under a
+    subreaper the orphan's new parent is not pid 1.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not a multiprocessing child (a backend used in-process)
+        return
+
+    def watch() -> None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(PARENT_GONE_EXIT)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _worker_init() -> None:
     # Before torch is imported in the worker: one thread per job, the cores go to the pool.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _exit_with_parent()
 
 
 class ProcessBackend:
