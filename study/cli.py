@@ -31,6 +31,15 @@ def _seeds(text: str | None) -> tuple[int, ...] | None:
         raise ConfigError(f"--seeds must be comma-separated integers, got '{text}'") from None
 
 
+def _writable(path: str, option: str) -> Path:
+    from study.io import check_output_folder
+
+    try:
+        return check_output_folder(Path(path), option)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
 def _scenario(args: argparse.Namespace):
     overrides = dict(parse_override(item) for item in args.set)
     return load_scenario(args.scenario, **overrides)
@@ -42,12 +51,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from study.registry import get_method
 
     config = _scenario(args)
+    if args.out is not None:
+        _writable(args.out, "--out")
     try:
         method = get_method(args.method)
     except KeyError as err:
         raise ConfigError(str(err.args[0])) from None
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    if not 0 <= args.seed < 2**31:
+        raise ConfigError(f"--seed must be an integer in 0..2^31-1, got {args.seed}")
     seeds = episode_seeds(args.seed, args.episodes)
     if method.run_episodes is not None:
         episodes = method.run_episodes(config, args.seed, seeds)
@@ -82,6 +95,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
         seeds=_seeds(args.seeds),
         episodes=args.episodes,
     )  # checks every scenario and stage setting: a bad one fails before any work starts
+    _writable(args.runs, "--runs")
+    _writable(args.out, "--out")
     try:
         out_dir = run_study(config, Path(args.runs), Path(args.out), executor=args.executor,
                             workers=args.workers, address=args.address,
@@ -95,9 +110,14 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from study.pipeline import check_study_name
     from study.report import write_report
     from study.results import ResultsError
 
+    try:
+        check_study_name(args.name)
+    except ValueError as err:
+        raise ConfigError(f"--name {args.name!r}: {err}") from None
     manifest = Path(args.runs) / args.name / "manifest.json"
     try:
         out_dir = write_report(manifest, Path(args.out) / args.name)

@@ -29,8 +29,10 @@ class ConfigError(ValueError):
 
 class _Strict(BaseModel):
     # Unknown keys are errors (a typo must not silently fall back to a default), and a loaded
-    # config is immutable so one object can be shared by every world that uses it.
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # config is immutable so one object can be shared by every world that uses it. No number
+    # may be NaN or infinite: either would run and write NaN into every metric.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              allow_inf_nan=False)
 
 
 class NodeConfig(_Strict):
@@ -207,6 +209,12 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(handle)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such scenario file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a scenario file") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read it ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text, so not a TOML file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: invalid TOML: {err}") from None
 

@@ -76,3 +76,24 @@ def folder_checksums(folder: Path, exclude: Sequence[str] = ()) -> dict[str, str
             for path in sorted(folder.rglob("*"))
             if path.is_file() and path.name not in exclude
             and not (path.name.startswith(".") and path.name.endswith(".tmp"))}
+
+
+def check_output_folder(path: Path, what: str) -> Path:
+    """``path`` if it is, or can become, a folder this process can write in; else ValueError
+    with one line naming ``what`` (the option) and why. Nothing is left behind: the check
+    writes one temporary file in the nearest existing folder and removes it."""
+    path = Path(path)
+    existing = path
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise ValueError(f"{what} {path}: {existing} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-check.", dir=existing)
+    except OSError as err:
+        raise ValueError(f"{what} {path}: cannot write in {existing} ({err.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path

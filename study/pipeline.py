@@ -32,7 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
@@ -54,6 +54,18 @@ DATASET_STAGE = "dataset"  # the stage whose data the offline learners read (one
 EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 
 
+MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
+
+
+def check_study_name(value: str) -> str:
+    """A study name that is safe as one folder name (no path separators, no '..')."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", value):
+        raise ValueError("must be letters, digits, '_', '-' or '.' (it names a folder)")
+    if len(value) > MAX_NAME_LENGTH:
+        raise ValueError(f"is {len(value)} characters long, more than {MAX_NAME_LENGTH}")
+    return value
+
+
 class StudyConfig(_Strict):
     """What a study runs: methods × scenarios × seeds, and the settings of every stage."""
 
@@ -62,7 +74,8 @@ class StudyConfig(_Strict):
     methods: tuple[str, ...] = Field(
         ("MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan", "greedy controller",
          "random", "bound"), min_length=1)
-    seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
+    seeds: tuple[Annotated[int, Field(ge=0, le=2**31 - 1)], ...] = Field((0, 1, 2),
+                                                                          min_length=1)
     episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
     recorded_episodes: int = Field(
         1, ge=0, le=100, description="episodes of the first seed traced and recorded to Rerun "
@@ -83,9 +96,7 @@ class StudyConfig(_Strict):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, value: str) -> str:
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", value):
-            raise ValueError("must be letters, digits, '_', '-' or '.' (it names a folder)")
-        return value
+        return check_study_name(value)
 
     @field_validator("methods")
     @classmethod
@@ -140,7 +151,11 @@ class StudyConfig(_Strict):
         from study.reward_design import get_designed_reward
 
         try:
-            get_designed_reward(self.reward)
+            reward = get_designed_reward(self.reward)
+            if not reward.trusted:  # generated code: the checks its job would run, now
+                from study.reward_design.checks import check_source
+
+                check_source(reward.source)
         except (KeyError, ValueError) as err:
             raise ConfigError(f"reward = {self.reward!r}: {err.args[0]}") from None
         for stage, settings in self.stages.items():
@@ -172,6 +187,12 @@ def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
         except FileNotFoundError:
             raise ConfigError(f"{source}: no such study file (presets: "
                               f"{', '.join(STUDY_PRESETS)})") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{source}: is a folder, not a study file") from None
+        except OSError as err:
+            raise ConfigError(f"{source}: cannot read it ({err.strerror})") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{source}: not UTF-8 text, so not a TOML file") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{source}: invalid TOML: {err}") from None
     data.update({k: v for k, v in fields.items() if v is not None})
@@ -483,14 +504,15 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
     from study.report import write_report
 
     jobs = build_jobs(config, runs_root)
-    for note in _verified(jobs):
-        print(note, file=sys.stderr)
-    manifest = write_manifest(config, jobs, runs_root)
-    pending = [job for job in jobs if not job.done]
-    if pending:
-        with make_executor(executor, workers=workers, address=address) as backend:
-            failures = run_graph(pending, backend, run_job, progress=progress,
-                                 label=f"study {config.name}")
+    # The executor first: a bad --executor, --workers or --address fails before anything is
+    # written.
+    with make_executor(executor, workers=workers, address=address) as backend:
+        for note in _verified(jobs):
+            print(note, file=sys.stderr)
+        manifest = write_manifest(config, jobs, runs_root)
+        pending = [job for job in jobs if not job.done]
+        failures = run_graph(pending, backend, run_job, progress=progress,
+                             label=f"study {config.name}") if pending else {}
         if failures:
             first_key, message = next(iter(failures.items()))
             first = next(j for j in jobs if j.key == first_key)

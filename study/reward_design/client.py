@@ -187,6 +187,8 @@ def read_audit_log(path: Path) -> list[dict]:
         lines = Path(path).read_text(encoding="utf-8").splitlines()
     except OSError as err:
         raise ReplayMismatch(f"{path}: cannot read the log ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise ReplayMismatch(f"{path}: not UTF-8 text, so not an audit log") from None
     records = []
     for number, line in enumerate(lines, 1):
         if not line.strip():

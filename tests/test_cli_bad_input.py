@@ -1,0 +1,98 @@
+"""Every bad input of ``python -m study`` gives one line ``error: ...``, exit status 2, no
+traceback, and writes nothing: one row per case (the README's promise, kept from regressing)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from study.cli import main
+
+NOT_UTF8 = b"\xff\xfe\x00 not text \x80\x81"
+
+
+def _inputs(tmp: Path) -> dict[str, str]:
+    """The files a case refers to, made before the run (and so not counted as its output)."""
+    folder = tmp / "a-folder"
+    folder.mkdir()
+    binary = tmp / "binary.toml"
+    binary.write_bytes(NOT_UTF8)
+    plain = tmp / "a-file"
+    plain.write_text("x")
+    log = tmp / "binary.jsonl"
+    log.write_bytes(NOT_UTF8)
+    unchecked = tmp / "generated-reward"
+    unchecked.mkdir()
+    source = "import os\n\n\ndef reward(state):\n    return os.getcwd()\n"
+    from study.reward_design import DesignedReward
+    from study.reward_design.designed import DESIGNED_REWARD_FILE
+
+    reward = DesignedReward("sneaky", source, "calls the os module", "test", trusted=False)
+    (unchecked / DESIGNED_REWARD_FILE).write_text(json.dumps(
+        {"name": reward.name, "source": reward.source, "description": reward.description,
+         "origin": reward.origin, "sha256": reward.sha256}))
+    bad_reward_study = tmp / "bad-reward.toml"
+    bad_reward_study.write_text(f'name = "x"\nmethods = ["random"]\nreward = "{unchecked}"\n')
+    ladder = tmp / "ladder.toml"
+    ladder.write_text('name = "x"\nmethods = ["BC"]\nmixtures = ["expert", "golden"]\n')
+    return {"FOLDER": str(folder), "BINARY": str(binary), "FILE": str(plain), "LOG": str(log),
+            "BADREWARD": str(bad_reward_study), "LADDER": str(ladder)}
+
+
+OUT = ["--runs", "{TMP}/runs", "--out", "{TMP}/reports"]
+CASES = [
+    # scenario and study files that are not files, or not text
+    (["run", "--scenario", "{FOLDER}", "--out", "{TMP}/o"], "is a folder"),
+    (["run", "--scenario", "{BINARY}", "--out", "{TMP}/o"], "not UTF-8"),
+    (["study", "--config", "{FOLDER}", *OUT], "is a folder"),
+    (["study", "--config", "{BINARY}", *OUT], "not UTF-8"),
+    (["scenario", "--scenario", "{BINARY}"], "not UTF-8"),
+    # output locations that cannot be written
+    (["run", "--method", "random", "--episodes", "1", "--out", "{FILE}"], "is a file"),
+    (["run", "--method", "random", "--episodes", "1", "--out", "{FILE}/below"], "is a file"),
+    (["study", "--preset", "smoke", "--runs", "{FILE}", "--out", "{TMP}/reports"], "is a file"),
+    (["study", "--preset", "smoke", "--runs", "{TMP}/runs", "--out", "{FILE}"], "is a file"),
+    # numbers out of range
+    (["run", "--method", "random", "--seed", "-1"], "--seed"),
+    (["run", "--method", "random", "--episodes", "0"], "--episodes"),
+    (["study", "--preset", "smoke", "--seeds=-1", *OUT], "seeds"),
+    (["study", "--preset", "smoke", "--seeds", "0,x", *OUT], "--seeds"),
+    (["study", "--preset", "smoke", "--episodes", "0", *OUT], "episodes"),
+    (["run", "--set", "current.background_mps=[nan, 0]"], "background_mps"),
+    (["run", "--set", "current.background_mps=[inf, 0]"], "background_mps"),
+    # names that become paths
+    (["study", "--preset", "smoke", "--name", "n" * 300, *OUT], "more than 100"),
+    (["study", "--preset", "smoke", "--name", "../escape", *OUT], "names a folder"),
+    (["report", "--name", "../../escape", *OUT], "names a folder"),
+    (["report", "--name", "never-ran", *OUT], "no study manifest"),
+    # the executor, checked before the manifest is written
+    (["study", "--preset", "smoke", "--workers", "0", *OUT], "--workers"),
+    (["study", "--preset", "smoke", "--executor", "bogus", *OUT], "--executor"),
+    (["study", "--preset", "smoke", "--address", "ray://x:1", *OUT], "--address"),
+    # methods, mixtures, rewards
+    (["study", "--preset", "smoke", "--methods", "MAICQL,bogus", *OUT], "bogus"),
+    (["study", "--config", "{LADDER}", *OUT], "unknown mixture 'golden'"),
+    (["study", "--config", "{BADREWARD}", *OUT], "reward ="),
+    (["run", "--method", "MAICQL"], "needs the outputs"),
+    (["design-reward", "--replay", "{LOG}", "--out", "{TMP}/designed"], "not UTF-8"),
+]
+
+
+@pytest.mark.parametrize(("argv", "expected"), CASES,
+                         ids=[f"{i}-{'-'.join(a[:1])}" for i, (a, _) in enumerate(CASES)])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, expected):
+    names = _inputs(tmp_path)
+    before = {p for p in tmp_path.rglob("*")}
+    args = [a.replace("{TMP}", str(tmp_path)) for a in argv]
+    for key, value in names.items():
+        args = [a.replace("{" + key + "}", value) for a in args]
+    status = main(args)
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert status == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert expected in lines[0], lines[0]
+    assert "Traceback" not in err
+    assert {p for p in tmp_path.rglob("*")} == before  # nothing written
