@@ -46,6 +46,7 @@ from study.config import (
     scenario_to_toml,
 )
 from study.io import csv_text, file_sha256, folder_checksums, write_text_atomic
+from study.machine import MACHINE_KEYS, describe_machine
 from study.metrics import METRIC_NAMES
 from study.registry import StageContext, get_method, get_stage, method_names, stages_for
 
@@ -477,9 +478,16 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
         commits = earlier.get("git_commits") or [earlier.get("git_commit", "unknown")]
     if not commits or commits[-1] != git_commit():
         commits.append(git_commit())
+    # Every machine this study's jobs ran on, oldest first: the learners' numbers depend on
+    # its CPU features and numeric libraries (study/machine.py says why).
+    machines = earlier.get("machines", []) if path.exists() else []
+    here = describe_machine()
+    if not machines or any(machines[-1].get(k) != here[k] for k in MACHINE_KEYS):
+        machines.append(here)
     manifest = {
         "study": config.model_dump(mode="json"),
         "git_commits": commits,
+        "machines": machines,
         # the scenarios exactly as the jobs got them (resolved once, in build_jobs)
         "scenarios": {j.spec["scenario_source"]: scenario_to_toml(j.context.scenario)
                       for j in jobs},

@@ -170,6 +170,7 @@ class StudyRuns:
     evaluate_dirs: dict[tuple[str, str, int], Path]  # Table I's jobs only
     stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
     git_commit: str  # the code the study's jobs ran with ("A, then B" when resumed)
+    machines: list[dict[str, Any]]  # the machines the jobs ran on (study/machine.py)
 
     @property
     def study_dir(self) -> Path:
@@ -210,7 +211,7 @@ def read_runs(manifest_path: Path) -> StudyRuns:
             stage_dirs[(job.stage, job.scenario, job.seed)] = Path(job.folder)
     commits = manifest.get("git_commits") or [manifest.get("git_commit", "unknown")]
     return StudyRuns(results, manifest["scenarios"], shown, evaluate_dirs, stage_dirs,
-                     ", then ".join(commits))
+                     ", then ".join(commits), manifest.get("machines", []))
 
 
 def _read_csv(path: Path) -> list[dict[str, float]]:
@@ -391,6 +392,24 @@ def _copy_recordings(runs: StudyRuns, out_dir: Path) -> list[str]:
     return copied
 
 
+def _machine_note(machines: list[dict[str, Any]]) -> str:
+    """Where the jobs ran, and which numbers that decides."""
+    from study.machine import machine_summary
+
+    depends = ("The learners' numbers (MAISAC, MAICQL, BC, IQL, GAIL) are reproducible on a "
+               "machine with the same CPU features and library versions, not across them: "
+               "torch and the BLAS choose float kernels by CPU feature, and training amplifies "
+               "their last-bit differences; the scripted controller, random, the plan and the "
+               "bound do not depend on the machine (`study/machine.py`).")
+    if not machines:
+        return f"Machine: not recorded (a study from before machines were). {depends}"
+    if len(machines) == 1:
+        return f"Machine: {machine_summary(machines[0])}. {depends}"
+    listed = "; then ".join(machine_summary(m) for m in machines)
+    return (f"Machines: the jobs ran on {len(machines)} machines that differ in what decides "
+            f"the float kernels — {listed}. {depends}")
+
+
 def _training_reward_note(config: dict[str, Any]) -> str:
     """What the learners trained with, where it differs from what they are scored by."""
     from study.reward_design import get_designed_reward
@@ -507,6 +526,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             f"Code: git commit {runs.git_commit} when the study ran; the report was written "
             f"at {git_commit()}.",
             f"Packages: {_versions()}.",
+            _machine_note(runs.machines),
         )),
     ]
     write_text_atomic(out_dir / "report.md", to_markdown(blocks))

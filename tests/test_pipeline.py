@@ -329,7 +329,8 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     _, _, out = finished
     text = (out / "report.md").read_text()
     for needed in ("Table I", "seed paper's Table I", "Gap to the optimisation reference",
-                   "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch", "Training reward"):
+                   "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch", "Training reward",
+                   "Machine: ", "CPU features"):
         assert needed in text, needed
     images = [re.search(r"\]\(([^)]+)\)$", line).group(1) for line in text.splitlines()
               if line.startswith("![")]
@@ -338,6 +339,28 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     assert page.count("data:image/png;base64,") == len(images)
     assert 'src="figures' not in page  # self-contained
     assert list((out / "recordings").glob("*.rrd"))
+
+
+def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
+    from study.machine import MACHINE_KEYS, describe_machine
+    from study.pipeline import write_manifest
+
+    config, root, _ = finished
+    manifest = json.loads((root / "runs" / "tiny" / "manifest.json").read_text())
+    here = describe_machine()
+    assert [{k: m[k] for k in MACHINE_KEYS} for m in manifest["machines"]] == [
+        {k: here[k] for k in MACHINE_KEYS}]
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    path = runs / "tiny" / "manifest.json"
+    earlier = json.loads(path.read_text())
+    earlier["machines"][0]["cpu_features"] = ["avx2"]  # as if it had run elsewhere first
+    path.write_text(json.dumps(earlier))
+    write_manifest(config, build_jobs(config, runs), runs)
+    machines = json.loads(path.read_text())["machines"]
+    assert len(machines) == 2 and machines[1]["cpu_features"] == here["cpu_features"]
+    write_manifest(config, build_jobs(config, runs), runs)  # the same machine again: no entry
+    assert len(json.loads(path.read_text())["machines"]) == 2
 
 
 def test_report_names_the_training_reward_and_the_warm_start():

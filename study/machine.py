@@ -1,0 +1,80 @@
+"""What about the machine can change a study's numbers, recorded beside them.
+
+Every job runs torch on one thread (``study.pipeline.run_job``), so a result does not depend on
+how many cores the machine has or how jobs are spread over them. What still differs between
+machines is the instruction set: torch (oneDNN, its own vectorised kernels) and the BLAS that
+numpy links pick their kernels by CPU feature (AVX2, AVX-512, AMX), and kernels of different
+widths add floats in different orders. Training amplifies a last-bit difference into different
+weights, so the learners' numbers are reproducible on machines with the same CPU features and
+the same library versions, not across them. The scripted controller, the random policy, the
+OR-Tools plan (a fixed number of search iterations, not a time limit) and its bound involve no
+such reduction order and do not depend on the machine.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+# CPU features that change which float kernels torch and the BLAS run.
+KERNEL_FEATURES = ("avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile",
+                   "amx_bf16")
+
+
+# What decides the kernels: a study resumed on a machine that differs in these is recorded as
+# having run on two machines.
+MACHINE_KEYS = ("cpu", "cpu_features", "torch", "torch_cpu_capability", "numpy", "numpy_blas")
+
+
+def _cpu() -> tuple[str, list[str]]:
+    """The CPU's model name and which of ``KERNEL_FEATURES`` it has (Linux; elsewhere what
+    ``platform`` knows)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return platform.processor() or "unknown", []
+    model, flags = "unknown", set()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and model == "unknown":
+            model = value.strip()
+        elif key.strip() == "flags" and not flags:
+            flags = set(value.split())
+    return model, [f for f in KERNEL_FEATURES if f in flags]
+
+
+def describe_machine() -> dict[str, Any]:
+    """The facts of this machine and its numeric libraries that a result may depend on."""
+    import numpy as np
+    import torch
+
+    model, features = _cpu()
+    try:
+        blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
+        numpy_blas = f"{blas.get('name', '?')} {blas.get('version', '')}".strip()
+    except (TypeError, KeyError):  # numpy < 1.25 has no dict mode
+        numpy_blas = "unknown"
+    return {
+        "cpu": model,
+        "cpu_features": features,
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch_threads_per_job": 1,
+        "numpy": np.__version__,
+        "numpy_blas": numpy_blas,
+    }
+
+
+def machine_summary(machine: dict[str, Any]) -> str:
+    """One line for a report: CPU, its kernel features, the libraries' kernel choice."""
+    features = ", ".join(machine.get("cpu_features") or []) or "none of " + ", ".join(
+        KERNEL_FEATURES)
+    return (f"{machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores; CPU features "
+            f"{features}); torch {machine.get('torch', '?')} kernels "
+            f"{machine.get('torch_cpu_capability', '?')}, one thread per job; numpy "
+            f"{machine.get('numpy', '?')} with {machine.get('numpy_blas', '?')}")
