@@ -17,7 +17,8 @@ environment steps, return, repair rate, energy, collisions, net profit — the r
 ``tensorboard/agent{j}/`` (SB3's logger); ``checkpoints/step_*/`` every ``checkpoint_every``
 transitions (models with optimisers, replay buffers, world state, every random stream,
 counters, the curve so far) and ``checkpoints/latest``; at the end ``expert/`` (the final
-models and ``expert.json`` with their SHA-256) and ``evaluation.json``.
+models and ``expert.json`` with the SHA-256 of their weights, ``sha256``, and of the zip files,
+``files_sha256``) and ``evaluation.json``.
 
 ``resume`` continues a run that was killed — SIGKILL included — from its last complete
 checkpoint: a checkpoint is written to a temporary folder and renamed into place, so it is
@@ -101,6 +102,19 @@ def file_sha256(paths: list[Path]) -> str:
     return digest.hexdigest()
 
 
+def weights_sha256(models: list) -> str:
+    """A fingerprint of the SAC models' weights (every tensor of every policy, by name): the
+    same weights give the same value, whenever and wherever they were saved. The zip files
+    SB3 writes are no fingerprint: they store the time training started."""
+    digest = hashlib.sha256()
+    for j, model in enumerate(models):
+        for name, tensor in sorted(model.policy.state_dict().items()):
+            value = tensor.detach().cpu().contiguous()
+            digest.update(f"{j}|{name}|{value.dtype}|{tuple(value.shape)}|".encode())
+            digest.update(value.numpy().tobytes())
+    return digest.hexdigest()
+
+
 class ExpertPolicy:
     """The SAC actors of all AUVs as one study policy: observations [B, N, D] → actions."""
 
@@ -171,12 +185,23 @@ class MAISACTrainer:
         """More ``SAC(...)`` arguments for agent ``agent`` (GAIL gives its replay buffer)."""
         return {}
 
-    def _prepare(self, model, agent: int, fresh: bool) -> None:
-        from stable_baselines3.common.logger import configure
+    def _prepare(self, model, agent: int, fresh: bool, resumed_at: int | None = None) -> None:
+        """SB3's set-up of a learn() call, and its TensorBoard logger. A resumed run's writer
+        starts with TensorBoard's purge marker just after the checkpoint's step (whose events
+        were logged before it was saved), so the events a killed run logged after its last
+        checkpoint are dropped, not shown twice."""
+        from stable_baselines3.common.logger import TensorBoardOutputFormat, configure
+        from torch.utils.tensorboard import SummaryWriter
 
         model._setup_learn(self.config.steps, reset_num_timesteps=fresh)
-        model.set_logger(configure(str(self.out_dir / "tensorboard" / f"agent{agent}"),
-                                   ["tensorboard"]))
+        folder = str(self.out_dir / "tensorboard" / f"agent{agent}")
+        logger = configure(folder, ["tensorboard"])
+        if resumed_at is not None:
+            for output in logger.output_formats:
+                if isinstance(output, TensorBoardOutputFormat):
+                    output.writer.close()
+                    output.writer = SummaryWriter(log_dir=folder, purge_step=resumed_at + 1)
+        model.set_logger(logger)
 
     def _episode_seeds(self, count: int) -> list[int]:
         return [int(s) for s in self.seed_stream.integers(0, 2**31 - 1, size=count)]
@@ -354,18 +379,18 @@ class MAISACTrainer:
         if checkpoint is None:
             return trainer  # killed before the first checkpoint: start again
         env = _placeholder_env(trainer.scenario, trainer.config.n_worlds)
+        state = json.loads((checkpoint / "trainer.json").read_text(encoding="utf-8"))
         trainer.models = []
         for j in range(trainer.n_auvs):
             model = SAC.load(checkpoint / f"agent{j}.zip", env=env, device="cpu",
                              custom_objects=trainer._sac_extra_kwargs(j))
             model.load_replay_buffer(checkpoint / f"agent{j}_buffer.pkl")
-            trainer._prepare(model, j, fresh=False)
+            trainer._prepare(model, j, fresh=False, resumed_at=state["steps_done"])
             trainer.models.append(model)
         with np.load(checkpoint / "worlds.npz") as worlds:
             for name in WorldArrays._fields:
                 getattr(trainer.core.state, name)[...] = worlds[name]
             trainer.observations = worlds["observations"].copy()
-        state = json.loads((checkpoint / "trainer.json").read_text(encoding="utf-8"))
         trainer.steps_done = state["steps_done"]
         trainer.episodes_done = state["episodes_done"]
         trainer.curve = state["curve"]
@@ -396,7 +421,8 @@ class MAISACTrainer:
         episodes = evaluate(self.scenario, ExpertPolicy(self.models), seeds)
         evaluation = {"episode_seeds": seeds, "episodes": episodes,
                       "mean": mean_metrics(episodes)}
-        info = {"sha256": file_sha256(paths), "steps": self.steps_done,
+        info = {"sha256": weights_sha256(self.models), "files_sha256": file_sha256(paths),
+                "steps": self.steps_done,
                 "scenario": self.config.scenario, "overrides": self.config.overrides,
                 "n_auvs": self.n_auvs, "evaluation_mean": evaluation["mean"]}
         (tmp / "expert.json").write_text(json.dumps(info, indent=2), encoding="utf-8")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -72,6 +73,40 @@ def test_resume_from_a_checkpoint_equals_an_uninterrupted_run(tmp_path):
                     strict=True):
         assert torch.equal(a, b)
     assert np.array_equal(resumed.observations, straight.observations)
+
+
+def tensorboard_scalars(folder: Path) -> dict[str, list[tuple[int, float]]]:
+    """What TensorBoard shows: every scalar series as (step, value), purges applied."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder), size_guidance={"scalars": 0})
+    events.Reload()
+    return {tag: [(e.step, e.value) for e in events.Scalars(tag)]
+            for tag in events.Tags()["scalars"]}
+
+
+def test_a_resumed_runs_logs_and_fingerprint_equal_an_uninterrupted_runs(tmp_path):
+    """A run killed after a checkpoint logged past it; resumed, TensorBoard shows each step
+    once, as in a run never killed, and the expert's fingerprint is that run's."""
+    straight = MAISACTrainer(tiny_config(), tmp_path / "straight")
+    straight.train(progress=False)
+    out = tmp_path / "killed"
+    MAISACTrainer(tiny_config(steps=160), out).train(progress=False)
+    kept = tmp_path / "step_160"
+    shutil.copytree(out / "checkpoints" / "step_0000000160", kept)
+    MAISACTrainer.resume(out, steps=320).train(progress=False)  # logs 160 … 320
+    # As if killed just before the 320 checkpoint: back to the 160 one, and resume again.
+    shutil.rmtree(out / "checkpoints" / "step_0000000160")
+    shutil.copytree(kept, out / "checkpoints" / "step_0000000160")
+    (out / "checkpoints" / "latest").write_text("step_0000000160")
+    MAISACTrainer.resume(out, steps=320).train(progress=False)  # logs 160 … 320 again
+    for agent in ("agent0", "agent1"):
+        logged = tensorboard_scalars(out / "tensorboard" / agent)
+        assert logged == tensorboard_scalars(tmp_path / "straight" / "tensorboard" / agent)
+        assert [step for step, _ in logged["rollout/episode_return"]] == [160, 320]
+    fingerprints = [json.loads((folder / "expert" / "expert.json").read_text())["sha256"]
+                    for folder in (tmp_path / "straight", out)]
+    assert fingerprints[0] == fingerprints[1]
 
 
 def test_sigkill_then_resume_continues_the_curve_without_gap_or_repeat(tmp_path):
