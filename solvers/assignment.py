@@ -25,6 +25,7 @@ exception from inside a solver. Each method also plugs into the environment as a
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from solvers.highs import solve_with_highs
+from solvers.inputs import SolverProblem, check_at_most, file_label, read_text, shown
 from study.allocation import NO_TARGET, greedy_allocation, register_allocator
 
 Method = Literal["scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy"]
@@ -60,10 +62,6 @@ class Assignment:
     @property
     def ok(self) -> bool:
         return self.status in ("optimal", "feasible")
-
-
-class SolverProblem(ValueError):
-    """An instance file or matrix that cannot be solved as given; one line naming the problem."""
 
 
 # ------------------------------------------------------------------------------ the weights
@@ -264,28 +262,41 @@ def solve_assignment(
 # ------------------------------------------------------------------------------ files
 
 
+# What an OR-Library file may declare. The largest published instance is assign800; the exact
+# methods grow as n^2 (cvxpy-lp needs about 1.2 GB at n = 800), so 2000 still fits in memory.
+ORLIB_MAX_SIZE = 2000
+ORLIB_MAX_BYTES = 64 * 2**20  # 2000^2 costs of up to 15 characters each
+ORLIB_MAX_COST = 2**53  # integers beyond it are not exact as the float64 the solvers use
+_INTEGER = re.compile(r"[+-]?0*[0-9]{1,18}")  # ASCII digits, few enough for int64
+_LONG_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
+def _integers(label: str, tokens: list[str], what: str) -> np.ndarray:
+    """The tokens as int64, or a SolverProblem naming the first that is not a small integer."""
+    bad = next((token for token in tokens if _INTEGER.fullmatch(token) is None), None)
+    if bad is None:
+        return np.array([int(token) for token in tokens], dtype=np.int64)
+    if _LONG_INTEGER.fullmatch(bad):
+        raise SolverProblem(f"{label}: {what} {shown(bad)} is too large (over 18 digits)")
+    raise SolverProblem(f"{label}: {what} {shown(bad)} is not an integer")
+
+
 def read_orlib_assignment(path: str | Path) -> np.ndarray:
     """An OR-Library assignment instance: n, then the n×n costs row by row (rows may wrap)."""
-    path = Path(path)
-    try:
-        tokens = path.read_text(encoding="utf-8").split()
-    except FileNotFoundError:
-        raise SolverProblem(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise SolverProblem(f"{path}: cannot read: {err}") from None
+    label = file_label(path)
+    tokens = read_text(path, ORLIB_MAX_BYTES).split()
     if not tokens:
-        raise SolverProblem(f"{path}: empty file (expected n followed by n*n costs)")
-    try:
-        numbers = [int(t) for t in tokens]
-    except ValueError:
-        bad = next(t for t in tokens if not t.lstrip("-").isdigit())
-        raise SolverProblem(f"{path}: '{bad}' is not an integer") from None
-    n = numbers[0]
+        raise SolverProblem(f"{label}: empty file (expected n followed by n*n costs)")
+    n = int(_integers(label, tokens[:1], "n")[0])
     if n < 1:
-        raise SolverProblem(f"{path}: n must be >= 1, got {n}")
-    if len(numbers) - 1 != n * n:
-        raise SolverProblem(f"{path}: expected {n * n} costs for n = {n}, found {len(numbers) - 1}")
-    return np.array(numbers[1:], dtype=np.float64).reshape(n, n)
+        raise SolverProblem(f"{label}: n must be >= 1, got {n}")
+    check_at_most(label, "n", n, ORLIB_MAX_SIZE, "rows and columns of an assignment instance")
+    if len(tokens) - 1 != n * n:
+        raise SolverProblem(f"{label}: expected {n * n} costs for n = {n}, found {len(tokens) - 1}")
+    costs = _integers(label, tokens[1:], "cost")
+    check_at_most(label, "the largest |cost|", int(np.abs(costs).max()), ORLIB_MAX_COST,
+                  "the solvers compute in float64")
+    return costs.astype(np.float64).reshape(n, n)
 
 
 # ------------------------------------------------------------------------------ allocators

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from solvers.assignment import SolverProblem
+from solvers.inputs import SolverProblem, check_at_most, file_label, read_text, shown
 
 EPS = 1e-9  # budget tolerance inside the search (the TOP check uses 1e-6, as its README says)
 TIE_BREAK = 1e-6  # cost per unit length in the TOP: far below one unit of score
@@ -43,6 +43,8 @@ EXPONENTS = np.array([0.5, 1.0, 1.0, 1.5, 2.0])  # repair rules tried, at random
 ORTOOLS_SAFEGUARD_S = 30.0  # time cap of a solution-limited OR-Tools run (never reached)
 RESTART_AFTER = 2000  # iterations without a new best before going back to the best
 TEMPERATURE_START, TEMPERATURE_END = 4.0, 0.05  # × the mean customer score
+SEED_STRIDE = 1000  # worker w of a run with seed s draws from numba's stream s * 1000 + w
+MAX_SEED = 2**32 // SEED_STRIDE - 1  # numba's seeds are 32-bit: larger ones wrap onto smaller
 
 
 @dataclass(frozen=True)
@@ -434,6 +436,12 @@ def solve_routing(
     ``ortools_seconds`` of the budget (or until it has found ``ortools_solutions`` solutions:
     reproducible), or from a greedy construction. The search's compiled code is loaded (or,
     the first time on a machine, compiled) before the clock starts."""
+    if iterations is None and not math.isfinite(time_limit_s or 0.0):
+        raise ValueError(f"time_limit_s must be finite, got {time_limit_s}")  # it would never end
+    if iterations is not None and iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     _ensure_compiled()
     started = time.perf_counter()
     problem = _reachable_only(problem)
@@ -454,7 +462,7 @@ def solve_routing(
 
     def work(index: int) -> None:
         search = searches[index]
-        worker_seed = seed * 1000 + index
+        worker_seed = seed * SEED_STRIDE + index
         if chunks is not None:
             for round_index, (its, a, b) in enumerate(chunks):
                 search.run(its, a, b, worker_seed + round_index)
@@ -615,40 +623,52 @@ class TOPResult:
                 "iterations": self.iterations}
 
 
+# What a TOP file may declare. The published instances have at most 102 nodes and 4 routes;
+# the travel and cost matrices are n x n floats (32 MB each at 2000 nodes) and every search
+# worker keeps three m x n route tables.
+TOP_MAX_NODES = 2000
+TOP_MAX_ROUTES = 100
+TOP_MAX_BYTES = 2**20  # 2000 node lines of three long numbers take a fifth of it
+TOP_MAX_MAGNITUDE = 1e150  # |x|, |y|, |score|: squared distances and summed scores stay finite
+
+
 def read_top(path: str | Path) -> TOPInstance:
     """Read a Chao et al. TOP instance (``n N``, ``m M``, ``tmax T``, then N lines x y score)."""
-    path = Path(path)
-    try:
-        lines = [line.split() for line in path.read_text(encoding="utf-8").splitlines()]
-    except FileNotFoundError:
-        raise SolverProblem(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise SolverProblem(f"{path}: cannot read: {err}") from None
+    label = file_label(path)
+    lines = [line.split() for line in read_text(path, TOP_MAX_BYTES).splitlines()]
     lines = [line for line in lines if line]
     header = {}
     for expected, line in zip(("n", "m", "tmax"), lines[:3], strict=False):
         if len(line) != 2 or line[0] != expected:
-            got = " ".join(line)
-            raise SolverProblem(f"{path}: expected a line '{expected} VALUE', got {got!r}")
+            raise SolverProblem(f"{label}: expected a line '{expected} VALUE', "
+                                f"got {shown(' '.join(line))}")
         header[expected] = line[1]
     if len(header) < 3:
-        raise SolverProblem(f"{path}: missing header lines (need n, m and tmax)")
+        raise SolverProblem(f"{label}: missing header lines (need n, m and tmax)")
     try:
         n, m, tmax = int(header["n"]), int(header["m"]), float(header["tmax"])
     except ValueError:
-        raise SolverProblem(f"{path}: n and m must be integers and tmax a number") from None
+        raise SolverProblem(f"{label}: n and m must be integers and tmax a number") from None
     if n < 2 or m < 1 or not math.isfinite(tmax) or tmax < 0:
-        raise SolverProblem(f"{path}: need n >= 2, m >= 1 and tmax >= 0 (got {n}, {m}, {tmax})")
+        raise SolverProblem(f"{label}: need n >= 2, m >= 1 and tmax >= 0 (got {n}, {m}, {tmax})")
+    check_at_most(label, "n", n, TOP_MAX_NODES, "nodes of a TOP instance")
+    check_at_most(label, "m", m, max(n - 2, 1), "more routes than the n - 2 customers cannot help")
+    check_at_most(label, "m", m, TOP_MAX_ROUTES, "routes of a TOP instance")
     rows = lines[3:]
     if len(rows) != n:
-        raise SolverProblem(f"{path}: header says n = {n} but {len(rows)} node lines follow")
+        raise SolverProblem(f"{label}: header says n = {n} but {len(rows)} node lines follow")
+    not_three_numbers = SolverProblem(f"{label}: node lines must be three numbers 'x y score'")
+    if any(len(row) != 3 for row in rows):
+        raise not_three_numbers
     try:
         table = np.array([[float(v) for v in row] for row in rows])
     except ValueError:
-        raise SolverProblem(f"{path}: node lines must be three numbers 'x y score'") from None
-    if table.ndim != 2 or table.shape[1] != 3 or not np.all(np.isfinite(table)):
-        raise SolverProblem(f"{path}: node lines must be three finite numbers 'x y score'")
-    return TOPInstance(path.stem.replace(".txt", ""), table[:, :2], table[:, 2], m, tmax)
+        raise not_three_numbers from None
+    if not np.all(np.isfinite(table)):
+        raise SolverProblem(f"{label}: node lines must be three finite numbers 'x y score'")
+    check_at_most(label, "the largest |x|, |y| or |score|", float(np.abs(table).max()),
+                  TOP_MAX_MAGNITUDE, "distances and sums must stay finite")
+    return TOPInstance(Path(path).stem.replace(".txt", ""), table[:, :2], table[:, 2], m, tmax)
 
 
 def top_problem(instance: TOPInstance) -> RoutingProblem:
