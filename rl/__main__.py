@@ -116,10 +116,17 @@ def _train_offline(args: argparse.Namespace) -> int:
         if args.cql_target_gap is not None and not math.isfinite(args.cql_target_gap):
             raise ConfigError(f"--cql-target-gap must be a finite number, "
                               f"got {args.cql_target_gap}")
+        if args.expectile is not None and not 0.0 < args.expectile < 1.0:  # also refuses nan
+            raise ConfigError(f"--expectile must be a number in (0, 1), got {args.expectile}")
+        if args.temperature is not None and not (math.isfinite(args.temperature)
+                                                 and args.temperature >= 0):
+            raise ConfigError(f"--temperature must be a finite number >= 0, "
+                              f"got {args.temperature}")
         fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
                   "reward_scale": args.offline_reward_scale, "cql_weight": args.cql_weight,
                   "actor_lr": args.actor_lr, "cql_target_gap": args.cql_target_gap,
-                  "bc_weight": args.bc_weight,
+                  "bc_weight": args.bc_weight, "expectile": args.expectile,
+                  "temperature": args.temperature,
                   "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
                   "n_action_samples": args.n_action_samples, "precision": args.precision,
                   "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
@@ -232,8 +239,8 @@ def main(argv: list[str] | None = None) -> int:
     coll.add_argument("--out", required=True, help="dataset file (.npz)")
     coll.add_argument("--minari-id", default=None,
                       help="also write Minari datasets ID-agent{j}-v0 under MINARI_DATASETS_PATH")
-    off = sub.add_parser("train-offline", help="train MAICQL or BC from a dataset")
-    off.add_argument("--algo", default="maicql", help="maicql or bc")
+    off = sub.add_parser("train-offline", help="train MAICQL, BC or IQL from a dataset")
+    off.add_argument("--algo", default="maicql", help="maicql, bc or iql")
     off.add_argument("--dataset", default=None, help="a project dataset file (rl collect)")
     off.add_argument("--scenario", default=None,
                      help="evaluation scenario for --dataset (default: the dataset's own)")
@@ -264,6 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     off.add_argument("--bc-weight", type=float, default=None, metavar="W",
                      help="MAICQL: the cloning term W·mean|Q|·‖π(s) − a‖² in the policy loss "
                           "(TD3+BC's form; default 0.4; 0: the paper's Eq. 24 alone)")
+    off.add_argument("--expectile", type=float, default=None, metavar="TAU",
+                     help="IQL: the expectile of its value loss, in (0, 1) (default 0.7)")
+    off.add_argument("--temperature", type=float, default=None, metavar="BETA",
+                     help="IQL: the inverse temperature of its advantage weights exp(BETA·A) "
+                          "(default 3; 0: behaviour cloning)")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")

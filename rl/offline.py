@@ -1,4 +1,9 @@
-"""Offline training: a learner (MAICQL or BC), a dataset, an evaluator, checkpoints, curves.
+"""Offline training: a learner (MAICQL, IQL or BC), a dataset, an evaluator, checkpoints, curves.
+
+The learners (``ALGOS``): MAICQL (``rl.maicql``, conservative Q-learning per AUV, Eqs. 20-24),
+IQL (``rl.iql``, implicit Q-learning per AUV: expectile values and advantage-weighted
+cloning, never an action outside the data) and BC (``rl.bc``); all share one interface and
+one checkpoint format (``Learner``).
 
 Data sources:
 - the project's multi-agent datasets (``rl.dataset``): agent j's own transitions, all agents
@@ -28,6 +33,7 @@ import numpy as np
 import torch
 
 from rl.bc import BC, BCConfig
+from rl.iql import IQL, IQLConfig
 from rl.maicql import MAICQL, MAICQLConfig
 from study.config import ScenarioConfig, load_scenario
 from study.io import atomic_file, csv_text, write_text_atomic
@@ -244,10 +250,12 @@ class OfflineConfig:
     actor_lr: float = MAICQLConfig.actor_lr  # MAICQL's policy learning rate
     cql_target_gap: float | None = MAICQLConfig.cql_target_gap  # None: α fixed; τ: Lagrangian
     bc_weight: float = MAICQLConfig.bc_weight  # MAICQL's behaviour-cloning term (0: none)
+    expectile: float = IQLConfig.expectile  # IQL's τ of the value's expectile loss, in (0, 1)
+    temperature: float = IQLConfig.temperature  # IQL's β of the advantage weights (0: BC)
     source: dict[str, Any] = field(default_factory=dict)  # what was trained on, for the record
 
 
-ALGOS = ("maicql", "bc")
+ALGOS = ("maicql", "bc", "iql")
 
 
 def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: int) -> Learner:
@@ -259,6 +267,10 @@ def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: in
                                    actor_lr=config.actor_lr,
                                    cql_target_gap=config.cql_target_gap,
                                    bc_weight=config.bc_weight))
+    if config.algo == "iql":  # its own learning rates (IQLConfig); --actor-lr is MAICQL's
+        return IQL(n_agents, obs_dim, act_dim, seeds,
+                   IQLConfig(hidden=config.hidden, precision=config.precision,
+                             expectile=config.expectile, temperature=config.temperature))
     if config.algo == "bc":
         return BC(n_agents, obs_dim, act_dim, seeds, BCConfig(hidden=config.hidden))
     raise OfflineDataError(f"unknown --algo '{config.algo}' (known: {', '.join(ALGOS)})")

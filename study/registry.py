@@ -212,6 +212,9 @@ register_stage(StageSpec("maicql", ("dataset",), stages.train_offline("maicql"),
                          stages.check_offline_settings, "MAICQL (Eqs. 20-24) on the dataset"))
 register_stage(StageSpec("bc", ("dataset",), stages.train_offline("bc"),
                          stages.check_offline_settings, "behaviour cloning on the dataset"))
+register_stage(StageSpec("iql", ("dataset",), stages.train_offline("iql"),
+                         stages.check_offline_settings,
+                         "IQL: implicit Q-learning per AUV on the dataset"))
 register_stage(StageSpec("gail", ("dataset",), stages.train_gail, stages.check_gail_settings,
                          "GAIL: discriminators + SAC generators in the simulator"))
 
@@ -221,5 +224,8 @@ register_method(MethodSpec("MAISAC", "learner", None, "the online expert (SAC pe
                            needs=("expert",), load_policy=stages.sac_policy("expert")))
 register_method(MethodSpec("BC", "learner", None, "behaviour cloning of the expert dataset",
                            needs=("bc",), load_policy=stages.offline_policy("bc")))
+register_method(MethodSpec("IQL", "learner", None,
+                           "offline implicit Q-learning per AUV (in-sample, advantage-weighted)",
+                           needs=("iql",), load_policy=stages.offline_policy("iql")))
 register_method(MethodSpec("GAIL", "learner", None, "adversarial imitation of the dataset",
                            needs=("gail",), load_policy=stages.sac_policy("gail")))

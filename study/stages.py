@@ -127,13 +127,19 @@ def check_offline_settings(settings: dict[str, Any]) -> None:
         raise ConfigError(f"stages: unknown offline setting '{unknown[0]}' (known: "
                           f"{', '.join(known)})")
     for key, value in settings.items():
-        if key in ("reward_scale", "actor_lr", "cql_weight", "cql_target_gap", "bc_weight"):
-            # A weight may be 0: plain SAC on the data, or no cloning term.
-            zero_allowed = key in ("cql_weight", "bc_weight")
+        if key in ("reward_scale", "actor_lr", "cql_weight", "cql_target_gap", "bc_weight",
+                   "expectile", "temperature"):
+            # A weight may be 0: plain SAC on the data, no cloning term, or (IQL's temperature)
+            # behaviour cloning.
+            zero_allowed = key in ("cql_weight", "bc_weight", "temperature")
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
                     math.isfinite(value)):
                 raise ConfigError(f"stages: {key} must be a finite number, got {value!r}")
-            if key != "cql_target_gap" and not (value >= 0 if zero_allowed else value > 0):
+            if key == "expectile":
+                if not 0 < value < 1:
+                    raise ConfigError(f"stages: expectile must be a number in (0, 1), "
+                                      f"got {value!r}")
+            elif key != "cql_target_gap" and not (value >= 0 if zero_allowed else value > 0):
                 raise ConfigError(f"stages: {key} must be a number "
                                   f"{'>=' if zero_allowed else '>'} 0, got {value!r}")
         elif key == "precision":
@@ -160,7 +166,7 @@ def _offline_config(algo: str, settings: Mapping[str, Any], seed: int):
 
 
 def train_offline(algo: str) -> Callable[[StageContext], None]:
-    """The runner of the offline learner ``algo`` ('maicql' or 'bc')."""
+    """The runner of the offline learner ``algo`` ('maicql', 'bc' or 'iql')."""
 
     def run(context: StageContext) -> None:
         from rl.offline import build

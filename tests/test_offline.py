@@ -81,7 +81,7 @@ def test_action_scaling_round_trips():
     assert np.allclose(from_unit_actions(unit, space), actions)
 
 
-@pytest.mark.parametrize("algo", ["maicql", "bc"])
+@pytest.mark.parametrize("algo", ["maicql", "bc", "iql"])
 def test_minari_dataset_trains_and_reports_the_final_return(minari_root, tmp_path, algo):
     config = OfflineConfig(algo=algo, steps=30, batch_size=32, hidden=(16, 16),
                            n_action_samples=2, eval_every=15, eval_episodes=2,
@@ -106,8 +106,9 @@ def test_project_dataset_evaluates_in_the_node_repair_world(project_dataset, tmp
     assert {"return", "repair_rate", "energy_kj", "collisions", "net_profit"} <= set(final)
 
 
-def test_resumed_training_equals_an_uninterrupted_run(minari_root, tmp_path):
-    config = OfflineConfig(algo="maicql", steps=40, batch_size=16, hidden=(16, 16),
+@pytest.mark.parametrize("algo", ["maicql", "iql"])
+def test_resumed_training_equals_an_uninterrupted_run(minari_root, tmp_path, algo):
+    config = OfflineConfig(algo=algo, steps=40, batch_size=16, hidden=(16, 16),
                            n_action_samples=2, eval_episodes=1, checkpoint_every=20)
     straight = build(config, tmp_path / "a", minari_dataset="test/pendulum-random-v0")
     straight.train(progress=False)
@@ -117,9 +118,9 @@ def test_resumed_training_equals_an_uninterrupted_run(minari_root, tmp_path):
     resumed = build(config, tmp_path / "b", minari_dataset="test/pendulum-random-v0")
     assert resumed.load_checkpoint() and resumed.step_done == 20
     resumed.train(progress=False)
-    for a, b in zip(straight.learner.actor.parameters(), resumed.learner.actor.parameters(),
-                    strict=True):
-        assert torch.equal(a, b)
+    mine, theirs = straight.learner.state_dict(), resumed.learner.state_dict()
+    for network in ("actor", "critic", "critic_target", *(["value"] if algo == "iql" else [])):
+        assert all(torch.equal(mine[network][k], theirs[network][k]) for k in mine[network])
 
 
 def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -212,17 +213,57 @@ def test_conservative_weight_and_actor_rate_reach_maicql(project_dataset, tmp_pa
     assert learner.actor_optimizer.param_groups[0]["lr"] == 3e-4
 
 
+def test_expectile_and_temperature_reach_iql(project_dataset, tmp_path):
+    from rl.iql import IQL
+
+    config = OfflineConfig(algo="iql", steps=1, batch_size=8, hidden=(8,), eval_episodes=1,
+                           expectile=0.9, temperature=0.5)
+    learner = build(config, tmp_path, dataset=str(project_dataset)).learner
+    assert isinstance(learner, IQL)
+    assert learner.config.expectile == 0.9 and learner.config.temperature == 0.5
+    assert learner.actor_optimizer.param_groups[0]["lr"] == 3e-4  # IQL's own, not MAICQL's
+
+
+def test_cli_trains_iql_and_resumes_it(minari_root, tmp_path):
+    """``train-offline --algo iql`` end to end; ``--resume --steps`` continues the same run to
+    the same weights as a run straight through."""
+    env = {"MINARI_DATASETS_PATH": str(minari_root)}
+    common = ["--algo", "iql", "--minari-dataset", "test/pendulum-random-v0", "--hidden",
+              "16,16", "--batch-size", "16", "--eval-episodes", "1", "--checkpoint-every",
+              "20", "--expectile", "0.8", "--temperature", "2", "--quiet"]
+    first = cli(*common, "--steps", "20", "--out", str(tmp_path / "a"), env=env)
+    assert first.returncode == 0, first.stderr
+    saved = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert saved["algo"] == "iql" and saved["expectile"] == 0.8 and saved["temperature"] == 2
+    resumed = cli("--resume", "--steps", "40", "--out", str(tmp_path / "a"), env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    straight = cli(*common, "--steps", "40", "--out", str(tmp_path / "b"), env=env)
+    assert straight.returncode == 0, straight.stderr
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert a["final_gradient_step"] == 40 and a["final_return"] == b["final_return"]
+    mine = torch.load(tmp_path / "a" / "learner.pt", weights_only=False)
+    theirs = torch.load(tmp_path / "b" / "learner.pt", weights_only=False)
+    for network in ("actor", "critic", "critic_target", "value"):
+        assert all(torch.equal(mine[network][k], theirs[network][k]) for k in mine[network])
+
+
 @pytest.mark.parametrize(("flags", "message"), [
     (["--cql-weight", "-1"], "--cql-weight must be a finite number >= 0"),
     (["--cql-weight", "inf"], "--cql-weight must be a finite number >= 0"),
     (["--actor-lr", "nan"], "--actor-lr must be a finite number > 0"),
     (["--cql-target-gap", "nan"], "--cql-target-gap must be a finite number"),
+    (["--algo", "iql", "--expectile", "1.5"], "--expectile must be a number in (0, 1)"),
+    (["--algo", "iql", "--expectile", "0"], "--expectile must be a number in (0, 1)"),
+    (["--algo", "iql", "--temperature", "nan"], "--temperature must be a finite number >= 0"),
+    (["--algo", "iql", "--temperature", "-1"], "--temperature must be a finite number >= 0"),
 ])
-def test_cli_rejects_a_bad_conservative_setting(project_dataset, tmp_path, flags, message):
+def test_cli_rejects_a_bad_learner_setting(project_dataset, tmp_path, flags, message):
     run = subprocess.run([sys.executable, "-m", "rl", "train-offline", "--dataset",
                           str(project_dataset), *flags, "--out", str(tmp_path)],
                          capture_output=True, text=True)
     assert run.returncode == 2 and message in run.stderr and run.stderr.count("\n") == 1
+    assert run.stderr.startswith("error: ")
     assert not any(tmp_path.iterdir())
 
 

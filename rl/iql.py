@@ -1,0 +1,171 @@
+"""IQL: implicit Q-learning for each AUV, trained from the dataset alone (Kostrikov, Nair &
+Levine, "Offline Reinforcement Learning with Implicit Q-Learning", ICLR 2022).
+
+IQL never evaluates an action that is not in the dataset: the value V(s) is an upper expectile
+of the target critics' Q(s, a_D) over the dataset's actions (an in-sample estimate of
+max_a Q(s, a) over the actions the data support), the critics regress onto r + γV(s'), and the
+policy is extracted by advantage-weighted regression onto the dataset's actions.
+
+Decentralised like ``rl.maicql``: agent j learns from its own observations, actions and
+rewards; all agents' networks are batched (``rl.networks``, [N, B, ·] tensors), every loss is
+the *sum* over agents of each agent's mean loss, so agent j's gradient is its own whatever N
+is, and Adam is element-wise, so N batched agents equal N single-agent learners with the same
+seeds and batches (tested). The update draws no random numbers.
+
+The update (τ: the expectile; ρ: the soft target rate, ``tau``; Q̄: the target critics):
+
+    L_V   = mean L₂^τ(min_k Q̄_k(s, a) − V(s)),     L₂^τ(u) = |τ − 1(u < 0)|·u²
+    L_Q   = Σ_k mean (r + γ (1 − d) V(s') − Q_k(s, a))²
+    L_π   = mean min(exp(β·(min_k Q̄_k(s, a) − V(s))), w_max) · ‖tanh μ(s) − a‖²
+    Q̄_k  ← Q̄_k + ρ (Q_k − Q̄_k)
+
+with (s, a, r, s', d) from the dataset. As in CORL's implementation, V(s') in L_Q and
+V(s), min_k Q̄_k(s, a) in the advantage of L_π are those *before* this step's updates, so the
+three losses depend on the step's starting weights alone and are each minimised by one Adam
+step of their own network (one backward pass for all three; each loss reaches only its own
+network's weights), then the target critics move.
+
+L_π is advantage-weighted regression (AWR) with a Gaussian policy of fixed variance, which is
+advantage-weighted behaviour cloning of the deterministic policy tanh μ(s) — CORL's
+deterministic-policy option. With β = 0 every weight is 1 and L_π is exactly the loss of
+``rl.bc``: IQL differs from the project's BC by the weights alone (tested).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from rl.networks import BatchedMLP, TanhGaussianActor, TwinCritic, agent_generators
+
+
+@dataclass(frozen=True)
+class IQLConfig:
+    """Defaults: the IQL paper's MuJoCo locomotion settings, as CORL and d3rlpy take them
+    (docs/model.md)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    gamma: float = 0.99
+    tau: float = 0.005  # ρ, the soft target rate
+    critic_lr: float = 3e-4
+    value_lr: float = 3e-4
+    actor_lr: float = 3e-4
+    expectile: float = 0.7  # τ of L₂^τ, in (0, 1); 0.5: V is the mean, →1: the max
+    temperature: float = 3.0  # β of the advantage weights; 0: behaviour cloning
+    max_weight: float = 100.0  # the clip of exp(β·A) (CORL's EXP_ADV_MAX)
+    precision: str = "fp32"  # or "bf16": matmuls under CPU autocast, optimiser state in fp32
+
+
+def expectile_loss(u: torch.Tensor, expectile: float) -> torch.Tensor:
+    """L₂^τ(u) = |τ − 1(u < 0)|·u², element-wise."""
+    return torch.where(u < 0, 1.0 - expectile, expectile) * u.square()
+
+
+def advantage_weights(advantage: torch.Tensor, temperature: float,
+                      max_weight: float) -> torch.Tensor:
+    """min(exp(β·A), w_max), element-wise (exp may overflow to inf; the clip catches it)."""
+    return torch.exp(temperature * advantage).clamp_(max=max_weight)
+
+
+class IQL:
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
+                 config: IQLConfig | None = None) -> None:
+        if len(seeds) != n_agents:
+            raise ValueError(f"need one seed per agent: {n_agents} agents, {len(seeds)} seeds")
+        self.config = config = config or IQLConfig()
+        if not 0.0 < config.expectile < 1.0:
+            raise ValueError(f"expectile must be in (0, 1), got {config.expectile}")
+        self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
+        init = agent_generators(seeds)
+        # The actor first, from the same generators as rl.bc's: the same initial policy.
+        self.actor = TanhGaussianActor(n_agents, obs_dim, act_dim, config.hidden, init)
+        self.critic = TwinCritic(n_agents, obs_dim, act_dim, config.hidden, init)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.value = BatchedMLP(n_agents, [obs_dim, *config.hidden, 1], init)
+        # The actor's log-std head is never used (the policy is tanh μ(s)); Adam skips it.
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
+                                                fused=True)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(),
+                                                 lr=config.critic_lr, fused=True)
+        self.value_optimizer = torch.optim.Adam(self.value.parameters(), lr=config.value_lr,
+                                                fused=True)
+        self._target_params = list(self.critic_target.parameters())
+        self._critic_params = list(self.critic.parameters())
+        self._optimizers = (self.value_optimizer, self.critic_optimizer, self.actor_optimizer)
+
+    # ---------------------------------------------------------------------------- update
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One gradient step of every agent. ``batch``: observations, actions, rewards,
+        next_observations, terminals — each [N, B, ·] (rewards and terminals [N, B])."""
+        cfg = self.config
+        obs, act = batch["observations"], batch["actions"]
+        reward, done, next_obs = batch["rewards"], batch["terminals"], batch["next_observations"]
+
+        # One autocast region: each weight is cast to bf16 once. V is first used with
+        # gradients, so that the cast it caches carries them (a cast cached under no_grad
+        # would not); the target critics are separate weights without gradients.
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+            v = self.value(obs).squeeze(-1).float()  # [N, B]
+            with torch.no_grad():
+                q_target = torch.min(*self.critic_target(obs, act)).float()
+                next_v = self.value(next_obs).squeeze(-1).float()
+                y = reward + cfg.gamma * (1.0 - done) * next_v
+            q1, q2 = (q.float() for q in self.critic(obs, act))
+            cloned = self.actor.deterministic(obs).float()
+
+        u = q_target - v
+        value_loss = expectile_loss(u, cfg.expectile).mean(dim=1)  # [N]
+        critic_loss = ((q1 - y).square().mean(dim=1) + (q2 - y).square().mean(dim=1))
+        advantage = u.detach()
+        weights = advantage_weights(advantage, cfg.temperature, cfg.max_weight)
+        actor_loss = (weights * (cloned - act).square().sum(-1)).mean(dim=1)
+
+        # Each loss reaches only its own network's weights: one backward pass for all three
+        # is the three separate ones.
+        for optimizer in self._optimizers:
+            optimizer.zero_grad(set_to_none=True)
+        (value_loss.sum() + critic_loss.sum() + actor_loss.sum()).backward()
+        for optimizer in self._optimizers:
+            optimizer.step()
+
+        # Q̄ ← Q̄ + ρ (Q − Q̄), all weights in one call.
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+
+        losses = torch.stack([value_loss.mean(), critic_loss.mean(), actor_loss.mean(),
+                              q1.mean(), v.mean(), advantage.mean(), weights.mean()]).tolist()
+        return dict(zip(("value_loss", "critic_loss", "actor_loss", "q_data", "value",
+                         "advantage", "weight"), losses, strict=True))
+
+    # ---------------------------------------------------------------------------- policy
+
+    @torch.no_grad()
+    def act(self, observations: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions [N, B, A] for observations [N, B, D]."""
+        return self.actor.deterministic(observations)
+
+    # ---------------------------------------------------------------------------- state
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(), "value": self.value.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "value_optimizer": self.value_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        # A private copy: torch's optimisers would otherwise keep the caller's moment tensors.
+        state = copy.deepcopy(state)
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.value.load_state_dict(state["value"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.value_optimizer.load_state_dict(state["value_optimizer"])
