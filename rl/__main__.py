@@ -89,8 +89,12 @@ def _train_offline(args: argparse.Namespace) -> int:
         config = OfflineConfig(**{**data, "hidden": tuple(data["hidden"]), "source": {}})
         if args.steps is not None:
             config = OfflineConfig(**{**asdict(config), "steps": args.steps})
+        # The exact world the run evaluated in (runs from before it was recorded: its name).
+        recorded = source.get("scenario_config")
         where = {"dataset": source.get("dataset"), "minari_dataset": source.get("minari_dataset"),
-                 "eval_env": source.get("eval_env"), "scenario": source.get("scenario")}
+                 "eval_env": source.get("eval_env"),
+                 "scenario": None if recorded is not None else source.get("scenario"),
+                 "scenario_config": recorded}
     else:
         if args.algo not in ALGOS:
             raise ConfigError(f"--algo '{args.algo}' is not one of {', '.join(ALGOS)}")

@@ -25,6 +25,7 @@ from it after a kill. At the end it evaluates over ``eval_episodes`` episodes an
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -35,7 +36,7 @@ import torch
 from rl.bc import BC, BCConfig
 from rl.iql import IQL, IQLConfig
 from rl.maicql import MAICQL, MAICQLConfig
-from study.config import ScenarioConfig, load_scenario
+from study.config import ScenarioConfig, load_scenario, scenario_from_dict
 from study.io import atomic_file, csv_text, write_text_atomic
 from study.progress import Progress
 
@@ -360,18 +361,26 @@ class OfflineTrainer:
 
 def build(config: OfflineConfig, out_dir: Path, *, dataset: str | None = None,
           minari_dataset: str | None = None, eval_env: str | None = None,
-          scenario: str | None = None) -> OfflineTrainer:
-    """The trainer for a project dataset (``dataset`` + optional ``scenario``) or a Minari
-    dataset (``minari_dataset`` + ``eval_env``, or the dataset's own evaluation env)."""
+          scenario: str | None = None,
+          scenario_config: Mapping[str, Any] | None = None) -> OfflineTrainer:
+    """The trainer for a project dataset (``dataset``, evaluated in the dataset's scenario with
+    its overrides, or in ``scenario``, or in the exact ``scenario_config`` a run recorded) or
+    a Minari dataset (``minari_dataset`` + ``eval_env``, or the dataset's own evaluation
+    env). The resolved scenario is recorded in the config's ``source``, so that a resumed run
+    evaluates in the same world."""
     if (dataset is None) == (minari_dataset is None):
         raise OfflineDataError("give exactly one of --dataset FILE and --minari-dataset ID")
     if dataset is not None:
         data, metadata = project_data(Path(dataset))
-        scenario_config = (load_scenario(scenario) if scenario is not None
-                           else load_scenario(metadata["scenario_name"],
-                                              **metadata["scenario_overrides"]))
-        evaluator = NodeRepairEvaluator(scenario_config, data, config.seed)
-        source = {"dataset": str(dataset), "scenario": scenario_config.name,
+        if scenario_config is not None:
+            world = scenario_from_dict(scenario_config, "the run's recorded scenario")
+        elif scenario is not None:
+            world = load_scenario(scenario)
+        else:
+            world = load_scenario(metadata["scenario_name"], **metadata["scenario_overrides"])
+        evaluator = NodeRepairEvaluator(world, data, config.seed)
+        source = {"dataset": str(dataset), "scenario": world.name,
+                  "scenario_config": world.model_dump(mode="json"),
                   "dataset_checksum": metadata.get("checksum")}
     else:
         import gymnasium as gym

@@ -248,6 +248,23 @@ def test_cli_trains_iql_and_resumes_it(minari_root, tmp_path):
         assert all(torch.equal(mine[network][k], theirs[network][k]) for k in mine[network])
 
 
+def test_a_resumed_run_evaluates_in_its_datasets_world_with_the_overrides(project_dataset,
+                                                                          tmp_path):
+    """The dataset was collected with max_steps = 40: evaluations before and after a resume
+    run 40-step episodes, not the preset's 1000."""
+    out = tmp_path / "run"
+    first = cli("--algo", "bc", "--dataset", str(project_dataset), "--steps", "10",
+                "--checkpoint-every", "5", "--eval-every", "5", "--eval-episodes", "1",
+                "--batch-size", "16", "--hidden", "16,16", "--out", str(out), "--quiet")
+    assert first.returncode == 0, first.stderr
+    (out / "metrics.json").unlink()  # as if killed after the last checkpoint
+    resumed = cli("--resume", "--steps", "20", "--out", str(out), "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [row["steps"] for row in metrics["curve"]] == [40.0] * len(metrics["curve"])
+    assert metrics["config"]["source"]["scenario_config"]["max_steps"] == 40
+
+
 @pytest.mark.parametrize(("flags", "message"), [
     (["--cql-weight", "-1"], "--cql-weight must be a finite number >= 0"),
     (["--cql-weight", "inf"], "--cql-weight must be a finite number >= 0"),
