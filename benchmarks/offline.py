@@ -1,19 +1,23 @@
-"""``nox -s bench -- offline``: MAICQL's gradient steps/s beside d3rlpy's CQL, in one run.
+"""``nox -s bench -- offline``: MAICQL's and IQL's gradient steps/s beside d3rlpy's CQL and
+IQL, in one run.
 
-Both train on the same dataset (agent 0's transitions of 20 node-repair episodes of the scripted
-controller, observations 18, actions 2) with the same sizes: 2×256 hidden layers, batch 256,
-10 sampled actions. The peer runs in its own virtualenv (``D3RLPY_PYTHON``, which the nox
-session prepares) as a process that runs bursts of gradient steps on request.
+All train on the same dataset (agent 0's transitions of 20 node-repair episodes of the
+scripted controller, observations 18, actions 2, already in [−1, 1]) with the same sizes:
+2×256 hidden layers, batch 256; CQL with 10 sampled actions. The peers run in their own
+virtualenv (``D3RLPY_PYTHON``, which the nox session prepares), each a process that runs
+bursts of gradient steps on request.
 
 Timing protocol: every contestant is built and warmed up once; then, round after round, each
 runs one short burst (a few gradient steps, about a third of a second) in turn. A shared
 2-core machine drifts by ±20% over a minute; bursts this short and interleaved see the same
 drift, so the ratios of the summed times are steady where the medians of minute-long runs were
 not. Printed: gradient steps/s of d3rlpy CQL, MAICQL fp32 and MAICQL bf16 (CPU autocast) per
-agent and their ratios; N = 4 batched agents against 4 separate single-agent learners; with
-each ratio the range of the per-round ratios; the FLOP/s each MAICQL step achieves (counted by
-torch's FLOP counter) against this machine's measured matmul peak in the same precision.
-Targets: fp32 ≥ 1× d3rlpy, bf16 ≥ 2× d3rlpy, N = 4 batched ≥ 1.2× four separate learners.
+agent and their ratios; the same for d3rlpy IQL against IQL fp32 and bf16; N = 4 batched
+agents against 4 separate single-agent learners (MAICQL); with each ratio the range of the
+per-round ratios; the FLOP/s each MAICQL and IQL step achieves (counted by torch's FLOP
+counter) against this machine's measured matmul peak in the same precision.
+Targets: MAICQL fp32 ≥ 1× d3rlpy CQL, bf16 ≥ 2×; IQL fp32 ≥ 1× d3rlpy IQL (bf16: no
+target); N = 4 batched ≥ 1.2× four separate learners.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from rl.iql import IQL, IQLConfig
 from rl.maicql import MAICQL, MAICQLConfig
 from rl.offline import OfflineData
 from study.config import load_scenario
@@ -83,6 +88,16 @@ def _maicql_burst(arrays, n_agents: int, precision: str, hidden: int = 256) -> B
     return _timed(lambda: learner.update(data.sample(BATCH, generator)))
 
 
+def _iql_burst(arrays, precision: str) -> Burst:
+    data = _offline_data(arrays, 1)
+    learner = IQL(1, data.observations.shape[2], data.actions.shape[2], [0],
+                  IQLConfig(precision=precision))
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        learner.update(data.sample(BATCH, generator))
+    return _timed(lambda: learner.update(data.sample(BATCH, generator)))
+
+
 def _separate_burst(arrays, n_agents: int, hidden: int = 256) -> Burst:
     """n_agents single-agent learners; one step updates each of them in turn."""
     data = _offline_data(arrays, 1)
@@ -100,9 +115,9 @@ def _separate_burst(arrays, n_agents: int, hidden: int = 256) -> Burst:
 
 
 @contextmanager
-def _peer_burst(python: str, path: Path) -> Iterator[Burst]:
+def _peer_burst(python: str, algo: str, path: Path) -> Iterator[Burst]:
     peer = Path(__file__).with_name("d3rlpy_peer.py")
-    process = subprocess.Popen([python, str(peer), str(path)], stdin=subprocess.PIPE,
+    process = subprocess.Popen([python, str(peer), algo, str(path)], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True)
     try:
         for line in process.stdout:  # d3rlpy logs its set-up to stdout first
@@ -122,12 +137,14 @@ def _peer_burst(python: str, path: Path) -> Iterator[Burst]:
         process.wait(timeout=60)
 
 
-def _flops_per_step(arrays, precision: str) -> float:
+def _flops_per_step(arrays, precision: str, algo: str = "maicql") -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
     data = _offline_data(arrays, 1)
-    learner = MAICQL(1, data.observations.shape[2], data.actions.shape[2], [0],
-                     MAICQLConfig(precision=precision))
+    learner = (MAICQL(1, data.observations.shape[2], data.actions.shape[2], [0],
+                      MAICQLConfig(precision=precision)) if algo == "maicql" else
+               IQL(1, data.observations.shape[2], data.actions.shape[2], [0],
+                   IQLConfig(precision=precision)))
     batch = data.sample(BATCH, torch.Generator().manual_seed(0))
     counter = FlopCounterMode(display=False)
     with counter:
@@ -170,6 +187,7 @@ def _compare(name: str, rate: float, rate_peer: float, mine: list[float], theirs
 
 def run(quick: bool = False) -> None:
     rounds, steps, steps_n = (4, 3, 1) if quick else (30, 5, 2)
+    steps_iql = 8 * steps  # an IQL step is a small fraction of a CQL step's arithmetic
     python = os.environ.get("D3RLPY_PYTHON")
     arrays = _dataset()
     with tempfile.TemporaryDirectory() as tmp:
@@ -177,14 +195,18 @@ def run(quick: bool = False) -> None:
         np.savez(path, **arrays)
         contestants = {"fp32": (_maicql_burst(arrays, 1, "fp32"), steps, 1),
                        "bf16": (_maicql_burst(arrays, 1, "bf16"), steps, 1),
+                       "iql-fp32": (_iql_burst(arrays, "fp32"), steps_iql, 1),
+                       "iql-bf16": (_iql_burst(arrays, "bf16"), steps_iql, 1),
                        "batched": (_maicql_burst(arrays, 4, "fp32"), steps_n, 4),
                        "separate": (_separate_burst(arrays, 4), steps_n, 4),
                        # the quick study's network size, where per-call overheads weigh more
                        "batched-64": (_maicql_burst(arrays, 4, "fp32", 64), 8 * steps_n, 4),
                        "separate-64": (_separate_burst(arrays, 4, 64), 8 * steps_n, 4)}
         if python:
-            with _peer_burst(python, path) as peer:
-                contestants = {"d3rlpy": (peer, steps, 1), **contestants}
+            with _peer_burst(python, "cql", path) as peer, \
+                    _peer_burst(python, "iql", path) as peer_iql:
+                contestants = {"d3rlpy": (peer, steps, 1),
+                               "d3rlpy-iql": (peer_iql, steps_iql, 1), **contestants}
                 seconds = _interleave(contestants, rounds)
         else:
             seconds = _interleave(contestants, rounds)
@@ -199,9 +221,15 @@ def run(quick: bool = False) -> None:
                        seconds["d3rlpy"], 1))
         print(_compare("MAICQL bf16 autocast", rate["bf16"], rate["d3rlpy"], seconds["bf16"],
                        seconds["d3rlpy"], 2))
+        print(f"  d3rlpy 2.8.1 IQL (defaults)      {rate['d3rlpy-iql']:8.2f}")
+        print(_compare("IQL fp32", rate["iql-fp32"], rate["d3rlpy-iql"], seconds["iql-fp32"],
+                       seconds["d3rlpy-iql"], 1))
+        print(_compare("IQL bf16 autocast", rate["iql-bf16"], rate["d3rlpy-iql"],
+                       seconds["iql-bf16"], seconds["d3rlpy-iql"], None))
     else:
-        print("  d3rlpy peer skipped: set D3RLPY_PYTHON (the nox session does)")
+        print("  d3rlpy peers skipped: set D3RLPY_PYTHON (the nox session does)")
         print(f"  MAICQL fp32 {rate['fp32']:8.2f}, bf16 {rate['bf16']:8.2f}")
+        print(f"  IQL fp32 {rate['iql-fp32']:8.2f}, bf16 {rate['iql-bf16']:8.2f}")
     print("== N = 4 agents, fp32: batched vs four separate learners (agent-steps/s) ==")
     print(f"  four separate learners           {rate['separate']:8.2f}")
     print(_compare("batched", rate["batched"], rate["separate"], seconds["batched"],
@@ -209,10 +237,12 @@ def run(quick: bool = False) -> None:
     print(f"  2×64 units (the quick study's): four separate {rate['separate-64']:8.2f}")
     print(_compare("batched, 2×64 units", rate["batched-64"], rate["separate-64"],
                    seconds["batched-64"], seconds["separate-64"], None))
-    print("== Arithmetic: achieved FLOP/s of a MAICQL step vs this machine's matmul peak ==")
+    print("== Arithmetic: achieved FLOP/s of a step vs this machine's matmul peak ==")
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        flops = _flops_per_step(arrays, name)
         peak = _matmul_peak(dtype)
-        achieved = rate[name] * flops
-        print(f"  {name}: {flops / 1e9:6.2f} GFLOP per step, {achieved / 1e9:7.1f} GFLOP/s "
-              f"achieved, peak {peak / 1e9:7.1f} GFLOP/s ({100 * achieved / peak:4.1f}%)")
+        for algo, key in (("MAICQL", name), ("IQL", f"iql-{name}")):
+            flops = _flops_per_step(arrays, name, algo.lower())
+            achieved = rate[key] * flops
+            print(f"  {algo} {name}: {flops / 1e9:6.2f} GFLOP per step, {achieved / 1e9:7.1f} "
+                  f"GFLOP/s achieved, peak {peak / 1e9:7.1f} GFLOP/s "
+                  f"({100 * achieved / peak:4.1f}%)")
