@@ -265,7 +265,9 @@ def metric_bars_figure(table: pd.DataFrame | Iterable[Mapping[str, Any]], path: 
             ax.bar(x, height, width * 0.9, yerr=err, capsize=2,
                    color=METHOD_COLORS[i % len(METHOD_COLORS)], label=method,
                    error_kw={"linewidth": 0.8})
-        ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
+        crowded = len(scenarios) > 4  # e.g. the ladder's six mixtures: slant the names
+        ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8,
+                      rotation=20 if crowded else 0, ha="right" if crowded else "center")
         ax.set_title(metric, fontsize=9)
         ax.tick_params(axis="y", labelsize=7)
         ax.grid(axis="y", alpha=0.3)
