@@ -425,11 +425,19 @@ def _training_reward_note(config: dict[str, Any]) -> str:
                   "(Eqs. 15-19)")
     fill = {"random": "uniform random actions",
             "greedy": "the scripted greedy controller with noise (a demonstration warm start)"}
+    methods = config.get("methods") or ("MAISAC", *OFFLINE_LEARNERS, "GAIL")
+    online = [(stage, m) for m, stage in ONLINE_LEARNERS.items() if m in methods]
     warmups = [f"{method}'s {fill[config.get('stages', {}).get(stage, {}).get('warmup', 'random')]}"
-               for stage, method in (("expert", "MAISAC"), ("gail", "GAIL"))]
-    return (f"Training reward: the MAISAC expert trained with, and its dataset (which MAICQL "
-            f"and BC learn from) records, {reward}. GAIL's generators learn from their "
-            f"discriminators. Replay buffers before learning starts: {'; '.join(warmups)}.")
+               for stage, method in online]
+    offline = [m for m in OFFLINE_LEARNERS if m in methods]
+    learners = (f" (which {', '.join(offline[:-1])}{' and ' if len(offline) > 1 else ''}"
+                f"{offline[-1]} {'learns' if len(offline) == 1 else 'learn'} from)"
+                if offline else "")
+    gail = (" GAIL's generators learn from their discriminators." if "GAIL" in methods
+            else "")
+    return (f"Training reward: the MAISAC expert trained with, and its dataset{learners} "
+            f"records, {reward}.{gail} Replay buffers before learning starts: "
+            f"{'; '.join(warmups)}.")
 
 
 def write_report(manifest_path: Path, out_dir: Path) -> Path:

@@ -374,6 +374,9 @@ def test_report_names_the_training_reward_and_the_warm_start():
     assert "designed reward `net-profit-steps`" in designed
     assert "MAISAC's the scripted greedy controller with noise" in designed
     assert "GAIL's uniform random actions" in designed
+    assert "(which MAICQL, BC and IQL learn from)" in designed
+    ladder = _training_reward_note({"reward": "seed", "methods": ["MAICQL", "IQL", "MAISAC"]})
+    assert "(which MAICQL and IQL learn from)" in ladder and "GAIL" not in ladder
 
 
 def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path):
