@@ -324,7 +324,10 @@ class OfflineTrainer:
         if writer is None:
             from torch.utils.tensorboard import SummaryWriter
 
-            writer = SummaryWriter(str(self.out_dir / "tensorboard"), purge_step=self.step_done)
+            # Resumed: TensorBoard drops what a killed run logged after its checkpoint (the
+            # checkpoint's own step was logged before the checkpoint was saved).
+            writer = SummaryWriter(str(self.out_dir / "tensorboard"),
+                                   purge_step=self.step_done + 1 if self.step_done else None)
         with Progress(config.steps, config.algo.upper(), unit="step", enabled=progress,
                       start_at=self.step_done) as bar:
             while self.step_done < config.steps:

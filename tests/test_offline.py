@@ -123,6 +123,30 @@ def test_resumed_training_equals_an_uninterrupted_run(minari_root, tmp_path, alg
         assert all(torch.equal(mine[network][k], theirs[network][k]) for k in mine[network])
 
 
+def test_a_resumed_runs_tensorboard_equals_an_uninterrupted_runs(minari_root, tmp_path):
+    """Killed after its step-100 checkpoint with steps 101-200 logged, then resumed: TensorBoard
+    shows every step once, as for a run never killed (the step-100 point included)."""
+    from tests.test_maisac import tensorboard_scalars
+
+    config = OfflineConfig(algo="bc", steps=200, batch_size=16, hidden=(16, 16),
+                           eval_episodes=1, eval_every=50, checkpoint_every=100)
+    build(config, tmp_path / "straight", minari_dataset="test/pendulum-random-v0").train(
+        progress=False)
+    out = tmp_path / "killed"
+    first = build(OfflineConfig(**{**config.__dict__, "steps": 100}), out,
+                  minari_dataset="test/pendulum-random-v0")
+    first.train(progress=False)
+    kept = (out / "checkpoint.pt").read_bytes()
+    for _ in range(2):  # the second time from the step-100 checkpoint again: 101-200 twice
+        (out / "checkpoint.pt").write_bytes(kept)
+        again = build(config, out, minari_dataset="test/pendulum-random-v0")
+        assert again.load_checkpoint() and again.step_done == 100
+        again.train(progress=False)
+    logged = tensorboard_scalars(out / "tensorboard")
+    assert logged == tensorboard_scalars(tmp_path / "straight" / "tensorboard")
+    assert [step for step, _ in logged["train/bc_loss"]] == [100, 200]
+
+
 def cli(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     import os
 
