@@ -203,14 +203,17 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path, kind: str = "scenario", hint: str = "") -> dict[str, Any]:
+    """A TOML file's contents; a one-line ``ConfigError`` naming the file (a ``kind`` file;
+    ``hint`` is added when there is no such file) for anything that is not readable TOML."""
+    path = Path(path)
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scenario file") from None
+        raise ConfigError(f"{path}: no such {kind} file{hint}") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a scenario file") from None
+        raise ConfigError(f"{path}: is a folder, not a {kind} file") from None
     except OSError as err:
         raise ConfigError(f"{path}: cannot read it ({err.strerror})") from None
     except UnicodeDecodeError:
@@ -350,7 +353,7 @@ def load_scenario(
                 f"unknown scenario '{text}': give a preset ({', '.join(preset_names())}) "
                 "or a path to a .toml file"
             )
-        base = _read_toml(path)
+        base = read_toml(path)
         source = str(path) if path.parent != PRESET_DIR else text
     merged = _deep_merge(base, _nest(overrides)) if overrides else base
     return scenario_from_dict(merged, source)

@@ -43,6 +43,7 @@ from study.config import (
     _Strict,
     _to_toml,
     load_scenario,
+    read_toml,
     scenario_to_toml,
 )
 from study.io import csv_text, file_sha256, folder_checksums, write_text_atomic
@@ -179,23 +180,11 @@ def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
     label = "study"
     if source is not None:
         label = str(source)
-        try:
-            if str(source) in STUDY_PRESETS:
-                text = _preset_text(str(source))
-            else:
-                text = Path(source).read_text(encoding="utf-8")
-            data = tomllib.loads(text)
-        except FileNotFoundError:
-            raise ConfigError(f"{source}: no such study file (presets: "
-                              f"{', '.join(STUDY_PRESETS)})") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{source}: is a folder, not a study file") from None
-        except OSError as err:
-            raise ConfigError(f"{source}: cannot read it ({err.strerror})") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{source}: not UTF-8 text, so not a TOML file") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"{source}: invalid TOML: {err}") from None
+        if str(source) in STUDY_PRESETS:
+            data = tomllib.loads(_preset_text(str(source)))
+        else:
+            data = read_toml(Path(source), "study",
+                             f" (presets: {', '.join(STUDY_PRESETS)})")
     data.update({k: v for k, v in fields.items() if v is not None})
     try:
         config = StudyConfig.model_validate(data)
