@@ -1,190 +1,328 @@
-"""``python -m rl {train-expert,collect,train-offline}``: the expert, its data, the learners.
+"""``python -m rl {train-expert,collect,train-offline,gym-expert,train-gail}``: the expert, its
+data, the learners.
 
     python -m rl train-expert --scenario turbulent --steps N --seed S --out DIR [--resume]
     python -m rl collect --expert DIR --episodes E --mixture expert --out FILE [--minari-id ID]
-    python -m rl train-offline --algo maicql|bc (--dataset FILE [--scenario S] |
+    python -m rl train-offline --algo maicql|bc|iql (--dataset FILE [--scenario S] |
         --minari-dataset ID [--eval-env ENV]) --steps N --seed S --out DIR [--resume]
     python -m rl gym-expert --env Pendulum-v1 --steps N --episodes E --minari-id ID --out DIR
     python -m rl train-gail --dataset FILE --scenario S --steps N --seed S --out DIR [--resume]
 
-Bad input (a config value, a missing expert, a broken dataset) prints one line ``error: ...``
-and exits with status 2.
+Bad input (an option out of range, an output that cannot be written or holds something else,
+a missing expert, a broken dataset, a run to resume whose files are damaged, a Minari id that is
+malformed or taken) prints one line ``error: ...`` on stderr and exits with status 2 before
+anything is written: every option, input and output location is checked first.
+
+``collect --minari-id`` is all or nothing: the ids are checked before collecting; at the end
+the Minari datasets are written, then the ``.npz``; if either fails, whatever of them was
+written is removed (an existing ``--out`` dataset is replaced only by a whole new one) and the
+command prints one ``error:`` line and exits with status 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import pickletools
+import re
 import sys
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
 
+from rl.config import (
+    EXPERT_SEED,
+    OFFLINE_BOUNDS,
+    PRECISIONS,
+    SEED,
+    Bounds,
+    check_choice,
+    parse_hidden,
+    read_json_object,
+)
 from study.config import ConfigError, parse_override
+
+if TYPE_CHECKING:
+    from rl.config import ExpertConfig
+    from rl.offline import OfflineConfig
+
+COMMANDS = ("train-expert", "collect", "train-offline", "gym-expert", "train-gail")
+MAX_EPISODES = 100_000  # collect and gym-expert hold every episode in memory
+
+
+class _Failed(Exception):
+    """Valid input, but the work failed (status 1, one line)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose errors are the one line of the README, not the usage text."""
+
+    def error(self, message: str) -> NoReturn:
+        # The option types below say "must be ...": "argument --seed: must be" → "--seed must be".
+        raise ConfigError(re.sub(r"^argument (\S+): (?=must )", r"\1 ", message))
+
+
+def _option(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """An argparse type from a parser that raises ValueError with its one-line reason."""
+
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return convert
+
+
+def _bounded(bounds: Bounds) -> Callable[[str], Any]:
+    return _option(bounds.parse)
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return f"{type(err).__name__}: {text.splitlines()[0]}" if text else type(err).__name__
+
+
+# ------------------------------------------------------------------------------ outputs
+
+
+def _writable(path: Path, option: str) -> Path:
+    from study.io import check_output_folder
+
+    try:
+        return check_output_folder(path, option)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
+def _run_kind(folder: Path) -> str | None:
+    """Which command's run ``folder`` holds (a name of ``COMMANDS``), 'other' for files of
+    something else, None for a folder that is missing or empty (hidden files aside)."""
+    if not folder.is_dir() or all(p.name.startswith(".") for p in folder.iterdir()):
+        return None
+    if (folder / "gail.json").exists():
+        return "train-gail"
+    if any((folder / name).exists() for name in ("checkpoint.pt", "learner.pt", "metrics.json")):
+        return "train-offline"
+    if (folder / "checkpoints").is_dir() or (folder / "expert").is_dir():
+        return "train-expert"
+    if (folder / "expert.zip").exists():
+        return "gym-expert"
+    try:  # killed before its first checkpoint: the config alone tells
+        config = json.loads((folder / "config.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return "other"
+    if isinstance(config, dict) and "algo" in config:
+        return "train-offline"
+    return "train-expert" if isinstance(config, dict) and "sac" in config else "other"
+
+
+def _out_folder(text: str, command: str) -> Path:
+    """``--out`` of ``command``: a folder that can be written and is new, empty or one of
+    ``command``'s own runs (never another command's run, nor a folder of other files)."""
+    if not text.strip():
+        raise ConfigError("--out must name a folder, got ''")
+    out = _writable(Path(text), "--out")
+    kind = _run_kind(out)
+    if kind is not None and kind != command:
+        what = "files of something else" if kind == "other" else f"a {kind} run"
+        raise ConfigError(f"--out {out}: holds {what}, not a {command} run; choose another "
+                          "--out")
+    return out
+
+
+def _out_file(text: str) -> Path:
+    """``collect --out``: a dataset file to write; an existing file only if it is a dataset."""
+    from rl.dataset import DatasetError, read_metadata
+
+    path = Path(text)
+    if not text.strip() or path.is_dir():
+        raise ConfigError(f"--out {path}: is a folder; give the dataset file to write (.npz)")
+    _writable(path.parent, "--out")
+    if path.exists():
+        try:
+            read_metadata(path)
+        except DatasetError:
+            raise ConfigError(f"--out {path}: exists and is not a dataset; choose another file "
+                              "(only a dataset is ever replaced)") from None
+    return path
+
+
+# ------------------------------------------------------------------------------ resumed runs
+
+
+def _check_whole(path: Path) -> None:
+    """``path`` read to its end as what its suffix says (a zip archive — SB3 models, torch and
+    NumPy files — or a pickle); ``ConfigError`` if it is missing, truncated or corrupted."""
+    if not path.is_file():
+        raise ConfigError(f"{path}: missing")
+    try:
+        if path.suffix == ".pkl":
+            with path.open("rb") as handle:
+                for _ in pickletools.genops(handle):
+                    pass
+        else:
+            # A zip ends with its end-of-archive record (SB3, torch and NumPy write no
+            # comment): a truncated file may still open, on a stored inner archive's record.
+            with path.open("rb") as handle:
+                size = handle.seek(0, 2)
+                handle.seek(max(size - 22, 0))
+                if handle.read(4) != b"PK\x05\x06":
+                    raise ValueError("its end-of-archive record is missing")
+            with zipfile.ZipFile(path) as archive:
+                broken = archive.testzip()
+            if broken is not None:
+                raise ValueError(f"member {broken} fails its checksum")
+    except (zipfile.BadZipFile, ValueError, EOFError, OSError) as err:
+        raise ConfigError(f"{path}: truncated or corrupted ({_first_line(err)})") from None
+
+
+TRAINER_STATE_KEYS = ("steps_done", "episodes_done", "curve", "seed_stream", "warmup_actions",
+                      "numpy_global", "python_random")
+
+
+def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = ()) -> None:
+    """The checkpoint ``MAISACTrainer.resume`` would load, checked before it is built (its
+    constructor starts the TensorBoard logs): every file there, whole, and of this run's size.
+    No ``checkpoints/latest``: killed before its first checkpoint, the run starts again."""
+    import numpy as np
+
+    from study.config import load_scenario
+    from study.core import NodeRepairCore
+
+    pointer = out / "checkpoints" / "latest"
+    if not pointer.exists():
+        return
+    try:
+        name = pointer.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        name = ""
+    folder = out / "checkpoints" / name
+    if not re.fullmatch(r"step_\d{10}", name) or not folder.is_dir():
+        raise ConfigError(f"{pointer}: names {name!r}, which is not a checkpoint folder")
+    scenario = load_scenario(config.scenario, **config.overrides)
+    files = [f"{stem}{j}{suffix}" for j in range(scenario.n_auvs)
+             for stem, suffix in (("agent", ".zip"), ("agent", "_buffer.pkl"))]
+    for file in (*files, "worlds.npz", "torch_rng.pt", *extra):
+        _check_whole(folder / file)
+    state = read_json_object(folder / "trainer.json", "a MAISAC checkpoint's trainer state")
+    missing = [key for key in TRAINER_STATE_KEYS if key not in state]
+    if missing:
+        raise ConfigError(f"{folder / 'trainer.json'}: no '{missing[0]}' (not a MAISAC "
+                          "checkpoint's trainer state)")
+    Bounds(int, 0).check(state["steps_done"], f"{folder / 'trainer.json'}: steps_done")
+    expected = (config.n_worlds, scenario.n_auvs, NodeRepairCore(scenario, 1).layout.size)
+    with np.load(folder / "worlds.npz") as worlds:
+        found = worlds["observations"].shape if "observations" in worlds.files else None
+    if found != expected:
+        raise ConfigError(f"{folder / 'worlds.npz'}: observations of shape {found}, the run's "
+                          f"config.json says {expected} (worlds, AUVs, observation size)")
+
+
+def _check_resumable(out: Path) -> None:
+    """A MAISAC or GAIL run's config.json and last checkpoint, checked before it resumes."""
+    from rl.config import load_expert_config
+
+    path = out / "config.json"
+    config = load_expert_config(str(path), **read_json_object(path, "the run's config.json"))
+    is_gail = (out / "gail.json").exists()
+    _check_checkpoint(out, config, ("discriminator.pt",) if is_gail else ())
+
+
+RECORDED_SOURCE_KEYS = ("dataset", "minari_dataset", "eval_env", "scenario", "scenario_config",
+                        "dataset_checksum")
+
+
+def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[str, Any]]:
+    """A train-offline run's config.json, checked: its settings and where it trained and
+    evaluated (the arguments of ``rl.offline.build``)."""
+    from rl.config import check_offline_settings
+    from rl.offline import OfflineConfig
+
+    path = out / "config.json"
+    data = read_json_object(path, "a train-offline run's config.json")
+    source = data.pop("source", None)
+    values = check_offline_settings(data, str(path))
+    if steps is not None:
+        values["steps"] = steps
+    if not isinstance(source, dict) or set(source) - set(RECORDED_SOURCE_KEYS):
+        raise ConfigError(f"{path}: source must be an object with keys among "
+                          f"{', '.join(RECORDED_SOURCE_KEYS)}, got {source!r}")
+    for key in RECORDED_SOURCE_KEYS:
+        wanted = dict if key == "scenario_config" else str
+        if source.get(key) is not None and not isinstance(source[key], wanted):
+            raise ConfigError(f"{path}: source.{key} must be a {wanted.__name__} or null")
+    if (source.get("dataset") is None) == (source.get("minari_dataset") is None):
+        raise ConfigError(f"{path}: source must name one dataset (dataset or minari_dataset)")
+    recorded = source.get("scenario_config")  # runs from before it was recorded: its name
+    where = {"dataset": source.get("dataset"), "minari_dataset": source.get("minari_dataset"),
+             "eval_env": source.get("eval_env"),
+             "scenario": None if recorded is not None else source.get("scenario"),
+             "scenario_config": recorded}
+    return OfflineConfig(**values), where
+
+
+# ------------------------------------------------------------------------------ commands
+
+
+def _expert_config(args: argparse.Namespace, command: str, **extra: Any) -> ExpertConfig:
+    """The run's settings from the options (train-expert and train-gail), checked, and its
+    scenario loaded once to check it too."""
+    from rl.config import load_expert_config
+    from study.config import load_scenario
+
+    sac = {key: getattr(args, key) for key in (
+        "learning_starts", "batch_size", "buffer_size", "gradient_steps", "hidden",
+        "learning_rate", "gamma") if getattr(args, key) is not None}
+    fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
+              "n_worlds": args.worlds, "checkpoint_every": args.checkpoint_every,
+              "eval_episodes": args.eval_episodes, "warmup": args.warmup, **extra,
+              "overrides": dict(parse_override(item) for item in args.set), "sac": sac}
+    config = load_expert_config(command, **{k: v for k, v in fields.items() if v is not None})
+    load_scenario(config.scenario, **config.overrides)
+    return config
 
 
 def _train_expert(args: argparse.Namespace) -> int:
-    from rl.config import load_expert_config
     from rl.maisac import MAISACTrainer
 
-    out = Path(args.out)
-    if args.resume and not (out / "config.json").exists():
-        raise ConfigError(f"{out}: no run to resume (no config.json)")
-    sac = {key: value for key, value in {
-        "learning_starts": args.learning_starts, "batch_size": args.batch_size,
-        "buffer_size": args.buffer_size, "gradient_steps": args.gradient_steps,
-        "hidden": _hidden(args.hidden), "learning_rate": args.learning_rate,
-        "gamma": args.gamma,
-    }.items() if value is not None}
-    fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
-              "n_worlds": args.worlds, "checkpoint_every": args.checkpoint_every,
-              "eval_episodes": args.eval_episodes, "warmup": args.warmup,
-              "reward_scale": args.reward_scale, "approach_shaping": args.approach_shaping,
-              "overrides": dict(parse_override(item) for item in args.set), "sac": sac}
-    config = load_expert_config("train-expert", **{k: v for k, v in fields.items()
-                                                     if v is not None})
-    if not args.resume and (out / "checkpoints" / "latest").exists():
-        raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
-                          "choose another --out")
+    out = _out_folder(args.out, "train-expert")
+    config = _expert_config(args, "train-expert", reward_scale=args.reward_scale,
+                            approach_shaping=args.approach_shaping)
     if args.resume:  # the run's own config, with --steps if given
+        if not (out / "config.json").exists():
+            raise ConfigError(f"{out}: no run to resume (no config.json)")
+        _check_resumable(out)
         expert = MAISACTrainer.resume(out, args.steps).train(progress=not args.quiet)
     else:
+        if (out / "checkpoints" / "latest").exists():
+            raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
+                              "choose another --out")
         expert = MAISACTrainer(config, out).train(progress=not args.quiet)
     evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
     print(json.dumps({"expert": str(expert), "evaluation_mean": evaluation["mean"]}, indent=2))
     return 0
 
 
-def _collect(args: argparse.Namespace) -> int:
-    from rl.dataset import MIXTURES, DatasetError, collect, export_minari, save_dataset
-
-    if args.mixture not in MIXTURES:
-        raise ConfigError(f"--mixture '{args.mixture}' is not one of {', '.join(MIXTURES)}")
-    if args.episodes < 1:
-        raise ConfigError("--episodes must be >= 1")
-    try:
-        dataset = collect(Path(args.expert), args.episodes, args.mixture, seed=args.seed)
-    except DatasetError as err:
-        raise ConfigError(str(err)) from None
-    path = save_dataset(dataset, Path(args.out))
-    summary = {"dataset": str(path), "episodes": dataset.n_episodes,
-               "mixture": args.mixture, "reference_returns": dataset.metadata["reference_returns"]}
-    if args.minari_id:
-        summary["minari"] = export_minari(dataset, args.minari_id)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def _train_offline(args: argparse.Namespace) -> int:
-    from dataclasses import asdict
-
-    from rl.offline import ALGOS, OfflineConfig, OfflineDataError, build
-
-    out = Path(args.out)
-    if args.resume:
-        saved = out / "config.json"
-        if not saved.exists():
-            raise ConfigError(f"{out}: no run to resume (no config.json)")
-        data = json.loads(saved.read_text(encoding="utf-8"))
-        source = data.pop("source")
-        config = OfflineConfig(**{**data, "hidden": tuple(data["hidden"]), "source": {}})
-        if args.steps is not None:
-            config = OfflineConfig(**{**asdict(config), "steps": args.steps})
-        # The exact world the run evaluated in (runs from before it was recorded: its name).
-        recorded = source.get("scenario_config")
-        where = {"dataset": source.get("dataset"), "minari_dataset": source.get("minari_dataset"),
-                 "eval_env": source.get("eval_env"),
-                 "scenario": None if recorded is not None else source.get("scenario"),
-                 "scenario_config": recorded}
-    else:
-        if args.algo not in ALGOS:
-            raise ConfigError(f"--algo '{args.algo}' is not one of {', '.join(ALGOS)}")
-        if args.precision not in ("fp32", "bf16"):
-            raise ConfigError(f"--precision must be fp32 or bf16, got '{args.precision}'")
-        for name in ("steps", "batch_size", "n_action_samples", "eval_episodes",
-                     "checkpoint_every"):
-            value = getattr(args, name)
-            if value is not None and value < 1:
-                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-        if args.eval_every is not None and args.eval_every < 0:
-            raise ConfigError(f"--eval-every must be >= 0, got {args.eval_every}")
-        if (out / "checkpoint.pt").exists():
-            raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-        for flag, value, zero_allowed in (("reward-scale", args.offline_reward_scale, False),
-                                          ("cql-weight", args.cql_weight, True),
-                                          ("actor-lr", args.actor_lr, False),
-                                          ("bc-weight", args.bc_weight, True)):
-            if value is not None and not (math.isfinite(value) and (
-                    value >= 0 if zero_allowed else value > 0)):
-                raise ConfigError(f"--{flag} must be a finite number "
-                                  f"{'>=' if zero_allowed else '>'} 0, got {value}")
-        if args.cql_target_gap is not None and not math.isfinite(args.cql_target_gap):
-            raise ConfigError(f"--cql-target-gap must be a finite number, "
-                              f"got {args.cql_target_gap}")
-        if args.expectile is not None and not 0.0 < args.expectile < 1.0:  # also refuses nan
-            raise ConfigError(f"--expectile must be a number in (0, 1), got {args.expectile}")
-        if args.temperature is not None and not (math.isfinite(args.temperature)
-                                                 and args.temperature >= 0):
-            raise ConfigError(f"--temperature must be a finite number >= 0, "
-                              f"got {args.temperature}")
-        fields = {"algo": args.algo, "steps": args.steps, "seed": args.seed,
-                  "reward_scale": args.offline_reward_scale, "cql_weight": args.cql_weight,
-                  "actor_lr": args.actor_lr, "cql_target_gap": args.cql_target_gap,
-                  "bc_weight": args.bc_weight, "expectile": args.expectile,
-                  "temperature": args.temperature,
-                  "batch_size": args.batch_size, "hidden": _hidden(args.hidden),
-                  "n_action_samples": args.n_action_samples, "precision": args.precision,
-                  "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
-                  "checkpoint_every": args.checkpoint_every}
-        config = OfflineConfig(**{k: v for k, v in fields.items() if v is not None})
-        where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
-                 "eval_env": args.eval_env, "scenario": args.scenario}
-    try:
-        trainer = build(config, out, **where)
-    except OfflineDataError as err:
-        raise ConfigError(str(err)) from None
-    if args.resume:
-        trainer.load_checkpoint()
-    metrics = trainer.train(progress=not args.quiet)
-    print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
-                      "out": str(out)}, indent=2))
-    return 0
-
-
-def _gym_expert(args: argparse.Namespace) -> int:
-    from rl.gym_expert import make_gym_expert
-
-    if args.steps < 1 or args.episodes < 1:
-        raise ConfigError("--steps and --episodes must be >= 1")
-    if not 0.0 <= args.action_noise <= 10.0:  # also refuses nan
-        raise ConfigError(f"--action-noise must be in [0, 10], got {args.action_noise}")
-    summary = make_gym_expert(args.env, args.steps, args.episodes, args.minari_id,
-                              Path(args.out), seed=args.seed, action_noise=args.action_noise)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
 def _train_gail(args: argparse.Namespace) -> int:
-    from rl.config import load_expert_config
     from rl.dataset import DatasetError
-    from rl.gail import GAILConfig, GAILTrainer
+    from rl.gail import GAILConfig, GAILTrainer, read_gail_config
 
-    out = Path(args.out)
+    out = _out_folder(args.out, "train-gail")
+    config = _expert_config(args, "train-gail")
     try:
         if args.resume:
             if not (out / "gail.json").exists():
                 raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
+            read_gail_config(out / "gail.json")
+            _check_resumable(out)
             trainer = GAILTrainer.resume(out, args.steps)
         else:
             if args.dataset is None:
                 raise ConfigError("--dataset FILE is required (the expert demonstrations)")
             if (out / "checkpoints" / "latest").exists():
                 raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-            fields = {"scenario": args.scenario, "steps": args.steps, "seed": args.seed,
-                      "n_worlds": args.worlds, "eval_episodes": args.eval_episodes,
-                      "checkpoint_every": args.checkpoint_every,
-                      "overrides": dict(parse_override(item) for item in args.set)}
-            config = load_expert_config("train-gail", **{k: v for k, v in fields.items()
-                                                          if v is not None})
             trainer = GAILTrainer(config, out, GAILConfig(dataset=args.dataset))
     except (DatasetError, ValueError) as err:
         if isinstance(err, ConfigError):
@@ -197,126 +335,246 @@ def _train_gail(args: argparse.Namespace) -> int:
     return 0
 
 
-def _hidden(text: str | None) -> tuple[int, ...] | None:
-    if text is None:
-        return None
+def _collect(args: argparse.Namespace) -> int:
+    from rl.dataset import (
+        MIXTURES,
+        DatasetError,
+        check_minari_prefix,
+        check_new_minari_ids,
+        collect,
+        export_minari,
+        minari_ids,
+        minari_removed_on_failure,
+        read_expert,
+        save_dataset,
+    )
+
+    if args.mixture not in MIXTURES:
+        raise ConfigError(f"--mixture '{args.mixture}' is not one of {', '.join(MIXTURES)}")
+    out = _out_file(args.out)
     try:
-        return tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise ConfigError(f"--hidden must be comma-separated integers, got '{text}'") from None
+        _, _, scenario = read_expert(Path(args.expert))
+        ids = []
+        if args.minari_id is not None:
+            ids = minari_ids(check_minari_prefix(args.minari_id), scenario.n_auvs)
+            check_new_minari_ids(ids)
+        dataset = collect(Path(args.expert), args.episodes, args.mixture, seed=args.seed)
+    except DatasetError as err:
+        raise ConfigError(str(err)) from None
+    summary = {"dataset": str(out), "episodes": dataset.n_episodes,
+               "mixture": args.mixture, "reference_returns": dataset.metadata["reference_returns"]}
+    try:
+        with minari_removed_on_failure(ids):  # the .npz fails: its Minari datasets go too
+            if ids:
+                summary["minari"] = export_minari(dataset, args.minari_id)
+            save_dataset(dataset, out)
+    except Exception as err:
+        raise _Failed(f"writing {out}{' and the Minari datasets' if ids else ''} failed, "
+                      f"nothing was kept: {_first_line(err)}") from err
+    print(json.dumps(summary, indent=2))
+    return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m rl")
+# Options that only one learner reads: refused with another --algo, not silently ignored.
+ALGO_OPTIONS = {"cql_weight": ("maicql",), "actor_lr": ("maicql",),
+                "cql_target_gap": ("maicql",), "bc_weight": ("maicql",),
+                "n_action_samples": ("maicql",), "precision": ("maicql", "iql"),
+                "expectile": ("iql",), "temperature": ("iql",)}
+
+
+def _train_offline(args: argparse.Namespace) -> int:
+    from rl.offline import ALGOS, OfflineConfig, OfflineDataError, build
+
+    out = _out_folder(args.out, "train-offline")
+    if args.algo is not None:
+        check_choice(args.algo, ALGOS, "--algo")
+    if args.resume:
+        if not (out / "config.json").exists():
+            raise ConfigError(f"{out}: no run to resume (no config.json)")
+        config, where = _resumed_offline(out, args.steps)
+    else:
+        algo = args.algo or OfflineConfig.algo
+        for key, algos in ALGO_OPTIONS.items():
+            if getattr(args, key) is not None and algo not in algos:
+                raise ConfigError(f"--{key.replace('_', '-')} is a setting of "
+                                  f"{' and '.join(a.upper() for a in algos)}, not of --algo "
+                                  f"{algo}")
+        if args.dataset is not None and args.eval_env is not None:
+            raise ConfigError("--eval-env is for --minari-dataset; a --dataset is evaluated in "
+                              "its scenario (--scenario to choose another)")
+        if args.minari_dataset is not None and args.scenario is not None:
+            raise ConfigError("--scenario is for --dataset; a --minari-dataset is evaluated in "
+                              "a Gymnasium environment (--eval-env)")
+        if args.minari_dataset is not None:
+            from rl.dataset import DatasetError, check_minari_id
+
+            try:
+                check_minari_id(args.minari_dataset, "--minari-dataset")
+            except DatasetError as err:
+                raise ConfigError(str(err)) from None
+        if (out / "checkpoint.pt").exists():
+            raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+        fields = {key: getattr(args, key) for key in (*OFFLINE_BOUNDS, "algo", "hidden",
+                                                      "precision")}
+        config = OfflineConfig(**{k: v for k, v in fields.items() if v is not None})
+        where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
+                 "eval_env": args.eval_env, "scenario": args.scenario}
+    try:
+        trainer = build(config, out, **where)
+    except OfflineDataError as err:
+        raise ConfigError(str(err)) from None
+    if args.resume:
+        try:
+            trainer.load_checkpoint()
+        except Exception as err:  # torch.load and load_state_dict raise many kinds
+            raise ConfigError(f"{trainer.checkpoint_path}: cannot restore it "
+                              f"({_first_line(err)})") from None
+    metrics = trainer.train(progress=not args.quiet)
+    print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
+                      "out": str(out)}, indent=2))
+    return 0
+
+
+def _gym_expert(args: argparse.Namespace) -> int:
+    from rl.dataset import DatasetError
+    from rl.gym_expert import make_gym_expert
+
+    out = _out_folder(args.out, "gym-expert")
+    try:  # checks the environment and the Minari id before any training
+        summary = make_gym_expert(args.env, args.steps, args.episodes, args.minari_id, out,
+                                  seed=args.seed, action_noise=args.action_noise)
+    except DatasetError as err:
+        raise ConfigError(str(err)) from None
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+# ------------------------------------------------------------------------------ the parser
+
+
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options train-expert and train-gail share (a MAISAC run's)."""
+    parser.add_argument("--scenario", default=None, help="preset name or TOML file "
+                        "(default turbulent)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="scenario override, e.g. max_steps=200 (repeatable)")
+    parser.add_argument("--steps", type=int, default=None, help="joint transitions in all")
+    parser.add_argument("--seed", type=_bounded(EXPERT_SEED), default=None)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the last checkpoint (with the run's own settings "
+                             "and --steps)")
+    parser.add_argument("--worlds", type=int, default=None, help="worlds stepped side by side")
+    parser.add_argument("--checkpoint-every", type=int, default=None)
+    parser.add_argument("--eval-episodes", type=int, default=None)
+    parser.add_argument("--learning-starts", type=int, default=None)
+    parser.add_argument("--warmup", default=None,
+                        help="random (default) or greedy: the scripted controller plus noise "
+                             "fills the buffers before learning starts")
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--buffer-size", type=int, default=None)
+    parser.add_argument("--gradient-steps", type=int, default=None)
+    parser.add_argument("--hidden", type=_option(parse_hidden), default=None,
+                        help="hidden sizes, e.g. 256,256")
+    parser.add_argument("--learning-rate", type=float, default=None)
+    parser.add_argument("--gamma", type=float, default=None, help="SAC discount (default 0.99)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m rl")
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train-expert", help="train the MAISAC expert (SB3 SAC per AUV)")
-    train.add_argument("--scenario", default="turbulent", help="preset name or TOML file")
-    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="scenario override, e.g. max_steps=200 (repeatable)")
-    train.add_argument("--steps", type=int, default=None, help="joint transitions in all")
-    train.add_argument("--seed", type=int, default=None)
-    train.add_argument("--out", required=True)
-    train.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
-    train.add_argument("--worlds", type=int, default=None, help="worlds stepped side by side")
-    train.add_argument("--checkpoint-every", type=int, default=None)
-    train.add_argument("--eval-episodes", type=int, default=None)
-    train.add_argument("--learning-starts", type=int, default=None)
+    _add_run_options(train)
     train.add_argument("--reward-scale", type=float, default=None,
                        help="multiply rewards by this in the replay buffers (default 1)")
-    train.add_argument("--warmup", default=None,
-                       help="random (default) or greedy: the scripted controller plus noise "
-                            "fills the buffers before learning starts")
-    train.add_argument("--batch-size", type=int, default=None)
-    train.add_argument("--buffer-size", type=int, default=None)
-    train.add_argument("--gradient-steps", type=int, default=None)
-    train.add_argument("--hidden", default=None, help="hidden sizes, e.g. 256,256")
-    train.add_argument("--learning-rate", type=float, default=None)
-    train.add_argument("--gamma", type=float, default=None, help="SAC discount (default 0.99)")
     train.add_argument("--approach-shaping", type=float, default=None, metavar="W",
                        help="potential-based shaping, Φ = −W × distance to target (m)")
-    train.add_argument("--quiet", action="store_true", help="no progress line")
     coll = sub.add_parser("collect", help="roll the expert out into an offline dataset")
     coll.add_argument("--expert", required=True, help="a train-expert --out folder")
-    coll.add_argument("--episodes", type=int, required=True)
+    coll.add_argument("--episodes", type=_bounded(Bounds(int, 1, MAX_EPISODES)), required=True)
     coll.add_argument("--mixture", default="expert")
-    coll.add_argument("--seed", type=int, default=0)
+    coll.add_argument("--seed", type=_bounded(SEED), default=0)
     coll.add_argument("--out", required=True, help="dataset file (.npz)")
-    coll.add_argument("--minari-id", default=None,
-                      help="also write Minari datasets ID-agent{j}-v0 under MINARI_DATASETS_PATH")
+    coll.add_argument("--minari-id", default=None, metavar="PREFIX",
+                      help="also write Minari datasets PREFIX-agent{j}-v0 under "
+                           "MINARI_DATASETS_PATH")
     off = sub.add_parser("train-offline", help="train MAICQL, BC or IQL from a dataset")
-    off.add_argument("--algo", default="maicql", help="maicql, bc or iql")
+
+    def number(flag: str, help_text: str, metavar: str | None = None) -> None:
+        field = flag.removeprefix("--").replace("-", "_")
+        off.add_argument(flag, type=_bounded(OFFLINE_BOUNDS[field]), default=None,
+                         metavar=metavar, help=help_text)
+
+    off.add_argument("--algo", default=None, help="maicql (default), bc or iql")
     off.add_argument("--dataset", default=None, help="a project dataset file (rl collect)")
     off.add_argument("--scenario", default=None,
                      help="evaluation scenario for --dataset (default: the dataset's own)")
     off.add_argument("--minari-dataset", default=None, help="a Minari dataset id (Box spaces)")
     off.add_argument("--eval-env", default=None,
                      help="Gymnasium id to evaluate in (default: the Minari dataset's own)")
-    off.add_argument("--steps", type=int, default=None, help="gradient steps (default 20000)")
-    off.add_argument("--seed", type=int, default=None)
+    number("--steps", "gradient steps (default 20000)")
+    number("--seed", "default 0")
     off.add_argument("--out", required=True)
-    off.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    off.add_argument("--hidden", default=None, help="hidden sizes (default 256,256)")
-    off.add_argument("--batch-size", type=int, default=None, help="default 256")
-    off.add_argument("--n-action-samples", type=int, default=None, help="CQL samples (10)")
-    off.add_argument("--precision", default="fp32", help="fp32 or bf16 (CPU autocast)")
-    off.add_argument("--eval-every", type=int, default=None,
-                     help="gradient steps between evaluations (0, the default: only at the end)")
-    off.add_argument("--eval-episodes", type=int, default=None, help="default 10")
-    off.add_argument("--checkpoint-every", type=int, default=None, help="default 5000")
-    off.add_argument("--reward-scale", dest="offline_reward_scale", type=float, default=None,
-                     help="rewards × this for the learner (default 1; evaluations unscaled)")
-    off.add_argument("--cql-weight", type=float, default=None,
-                     help="MAICQL's conservative weight α of Eqs. 20-21 (default 5)")
-    off.add_argument("--actor-lr", type=float, default=None,
-                     help="MAICQL's policy learning rate (default 1e-4)")
-    off.add_argument("--cql-target-gap", type=float, default=None, metavar="TAU",
-                     help="MAICQL's Lagrangian variant: tune the penalty's scale so that the "
-                          "conservative gap approaches TAU (default: a fixed weight)")
-    off.add_argument("--bc-weight", type=float, default=None, metavar="W",
-                     help="MAICQL: the cloning term W·mean|Q|·‖π(s) − a‖² in the policy loss "
-                          "(TD3+BC's form; default 0.4; 0: the paper's Eq. 24 alone)")
-    off.add_argument("--expectile", type=float, default=None, metavar="TAU",
-                     help="IQL: the expectile of its value loss, in (0, 1) (default 0.7)")
-    off.add_argument("--temperature", type=float, default=None, metavar="BETA",
-                     help="IQL: the inverse temperature of its advantage weights exp(BETA·A) "
-                          "(default 3; 0: behaviour cloning)")
+    off.add_argument("--resume", action="store_true",
+                     help="continue from the checkpoint (with the run's own settings and "
+                          "--steps)")
+    off.add_argument("--hidden", type=_option(parse_hidden), default=None,
+                     help="hidden sizes (default 256,256)")
+    number("--batch-size", "default 256")
+    number("--n-action-samples", "MAICQL's CQL samples (10)")
+    off.add_argument("--precision", default=None, choices=PRECISIONS,
+                     help="fp32 (default) or bf16 (CPU autocast; MAICQL and IQL)")
+    number("--eval-every", "gradient steps between evaluations (0, the default: only at the "
+           "end)")
+    number("--eval-episodes", "default 10")
+    number("--checkpoint-every", "default 5000")
+    number("--reward-scale", "rewards × this for the learner (default 1; evaluations "
+           "unscaled)")
+    number("--cql-weight", "MAICQL's conservative weight α of Eqs. 20-21 (default 5)")
+    number("--actor-lr", "MAICQL's policy learning rate (default 1e-4)")
+    number("--cql-target-gap", "MAICQL's Lagrangian variant: tune the penalty's scale so that "
+           "the conservative gap approaches TAU (default: a fixed weight)", "TAU")
+    number("--bc-weight", "MAICQL: the cloning term W·mean|Q|·‖π(s) − a‖² in the policy loss "
+           "(TD3+BC's form; default 0.4; 0: the paper's Eq. 24 alone)", "W")
+    number("--expectile", "IQL: the expectile of its value loss, in (0, 1) (default 0.7)", "TAU")
+    number("--temperature", "IQL: the inverse temperature of its advantage weights exp(BETA·A) "
+           "(default 3; 0: behaviour cloning)", "BETA")
     off.add_argument("--quiet", action="store_true", help="no progress line")
     gx = sub.add_parser("gym-expert", help="SB3 SAC expert on a Gymnasium task → Minari data")
     gx.add_argument("--env", default="Pendulum-v1")
-    gx.add_argument("--steps", type=int, default=20_000, help="SAC training steps")
-    gx.add_argument("--episodes", type=int, default=50, help="expert episodes in the dataset")
+    gx.add_argument("--steps", type=_bounded(Bounds(int, 1)), default=20_000,
+                    help="SAC training steps")
+    gx.add_argument("--episodes", type=_bounded(Bounds(int, 1, MAX_EPISODES)), default=50,
+                    help="expert episodes in the dataset")
     gx.add_argument("--minari-id", required=True, help="e.g. pendulum/sac-expert-v0")
-    gx.add_argument("--seed", type=int, default=0)
-    gx.add_argument("--action-noise", type=float, default=0.0, metavar="SIGMA",
+    gx.add_argument("--seed", type=_bounded(SEED), default=0)
+    gx.add_argument("--action-noise", type=_bounded(Bounds(float, 0, 10)), default=0.0,
+                    metavar="SIGMA",
                     help="noisy data: deterministic expert + Gaussian noise, SIGMA × the action "
                          "half-range (0: the expert's sampled actions)")
     gx.add_argument("--out", required=True, help="folder for the expert model and summary")
     gail = sub.add_parser("train-gail", help="GAIL: discriminators + SAC generators")
     gail.add_argument("--dataset", default=None, help="expert dataset file (rl collect)")
-    gail.add_argument("--scenario", default=None, help="default turbulent")
-    gail.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    gail.add_argument("--steps", type=int, default=None)
-    gail.add_argument("--seed", type=int, default=None)
-    gail.add_argument("--worlds", type=int, default=None)
-    gail.add_argument("--eval-episodes", type=int, default=None)
-    gail.add_argument("--checkpoint-every", type=int, default=None)
-    gail.add_argument("--out", required=True)
-    gail.add_argument("--resume", action="store_true")
-    gail.add_argument("--quiet", action="store_true")
-    args = parser.parse_args(argv)
+    _add_run_options(gail)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; the exit status (2: bad input, 1: the work failed), never raising
+    for either."""
+    commands = {"train-expert": _train_expert, "collect": _collect,
+                "train-offline": _train_offline, "gym-expert": _gym_expert,
+                "train-gail": _train_gail}
     try:
-        if args.command == "train-expert":
-            return _train_expert(args)
-        if args.command == "train-offline":
-            return _train_offline(args)
-        if args.command == "gym-expert":
-            return _gym_expert(args)
-        if args.command == "train-gail":
-            return _train_gail(args)
-        return _collect(args)
+        args = _parser().parse_args(argv)
+        return commands[args.command](args)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except _Failed as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -20,6 +20,9 @@ NumPy ``.npz``, written to a temporary file and renamed; ``load_dataset`` checks
 the shapes, the dtypes and the checksum, and raises ``DatasetError`` with one line naming the
 file when anything is off — nothing is silently dropped.
 
+``export_minari`` writes one Minari dataset per agent, all or nothing: it checks the ids first
+(well formed, not taken: ``check_new_minari_ids``) and removes what it wrote if writing fails.
+
 Mixtures (``MIXTURES``), after D4RL: ``expert`` (the final expert, sampled actions), ``noisy``
 (the deterministic expert plus Gaussian action noise σ = 0.3), ``medium`` (the checkpoint
 nearest a third of the training steps), ``random``, ``replay`` (the expert's own replay buffer,
@@ -28,12 +31,16 @@ most recent complete episodes), ``medium-expert`` (half each).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
+import os
+import re
+import shutil
 import warnings
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -237,21 +244,14 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     ``reward_relabel`` the rewards are the designed reward ``reward_name``'s (see rollout)."""
     import torch
 
-    from rl.maisac import ExpertPolicy, file_sha256, load_models
+    from rl.maisac import ExpertPolicy, file_sha256
 
     if mixture not in MIXTURES:
         raise DatasetError(f"unknown mixture '{mixture}' (known: {', '.join(MIXTURES)})")
-    run_dir = Path(expert_dir)  # a MAISAC run folder, or its expert/ subfolder
-    if run_dir.name == "expert" and not (run_dir / "expert").is_dir():
-        run_dir = run_dir.parent
+    run_dir, info, config = read_expert(expert_dir)
     expert_path = run_dir / "expert"
-    info_path = expert_path / "expert.json"
-    if not info_path.exists():
-        raise DatasetError(f"{expert_dir}: no trained expert here (expected expert/expert.json)")
-    info = json.loads(info_path.read_text(encoding="utf-8"))
-    config = load_scenario(info["scenario"], **info["overrides"])
     torch.manual_seed(seed)
-    models = load_models(expert_path)
+    models = _load_models(expert_path)
     seeds_all = episode_seeds(seed, episodes)
     parts, described, offset = [], [], 0
     for source, share in MIXTURES[mixture]:
@@ -259,9 +259,13 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
         seeds = seeds_all[offset:offset + count]
         offset += count
         if source == "replay":
-            latest = (run_dir / "checkpoints" / "latest").read_text(encoding="utf-8").strip()
+            pointer = run_dir / "checkpoints" / "latest"
+            latest = pointer.read_text(encoding="utf-8").strip() if pointer.is_file() else ""
             folder = run_dir / "checkpoints" / latest
             paths = sorted(folder.glob("agent*_buffer.pkl"), key=lambda p: int(p.stem[5:-7]))
+            if not latest or len(paths) != config.n_auvs:
+                raise DatasetError(f"{run_dir}: no checkpoint with the replay buffers of its "
+                                   f"{config.n_auvs} AUVs (checkpoints/latest)")
             parts.append(replay_episodes(paths, count))
             described.append({"source": "replay", "episodes": int(parts[-1]["lengths"].size),
                               "checkpoint": latest})
@@ -295,8 +299,51 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     return Dataset(arrays, metadata)
 
 
+EXPERT_INFO_KEYS = ("scenario", "overrides", "sha256", "steps")
+
+
+def read_expert(expert_dir: Path) -> tuple[Path, dict[str, Any], ScenarioConfig]:
+    """The run folder of a trained MAISAC expert (``expert_dir`` is the run folder or its
+    ``expert/`` subfolder), its ``expert.json`` and its scenario; ``DatasetError`` (one line)
+    when there is no usable expert there. Reads nothing but ``expert.json``."""
+    from study.config import ConfigError
+
+    run_dir = Path(expert_dir)
+    if run_dir.name == "expert" and not (run_dir / "expert").is_dir():
+        run_dir = run_dir.parent
+    info_path = run_dir / "expert" / "expert.json"
+    if not info_path.is_file():
+        raise DatasetError(f"{expert_dir}: no trained expert here (expected expert/expert.json)")
+    try:
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise DatasetError(f"{info_path}: not valid JSON (truncated or corrupted?)") from None
+    missing = [key for key in EXPERT_INFO_KEYS if not isinstance(info, dict) or key not in info]
+    if missing or not isinstance(info["overrides"], dict):
+        raise DatasetError(f"{info_path}: not a MAISAC expert's expert.json (needs "
+                           f"{', '.join(EXPERT_INFO_KEYS)})")
+    try:
+        config = load_scenario(info["scenario"], **info["overrides"])
+    except ConfigError as err:
+        raise DatasetError(f"{info_path}: {err}") from None
+    return run_dir, info, config
+
+
+def _load_models(folder: Path) -> list:
+    """The SAC models of an expert or checkpoint folder; ``DatasetError`` if they cannot be
+    loaded (missing, truncated, corrupted)."""
+    from rl.maisac import load_models
+
+    try:
+        return load_models(folder)
+    except Exception as err:  # SB3 and zipfile raise many kinds for a broken model file
+        detail = str(err).splitlines()[0] if str(err) else ""
+        raise DatasetError(f"{folder}: cannot load the SAC models ({type(err).__name__}: "
+                           f"{detail})") from None
+
+
 def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: int):
-    from rl.maisac import ExpertPolicy, load_models
+    from rl.maisac import ExpertPolicy
 
     if source == "expert":
         return ExpertPolicy(models, deterministic=False), {}
@@ -311,7 +358,7 @@ def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: i
             raise DatasetError(f"{run_dir}: no checkpoints, so no partially trained policy")
         wanted = MEDIUM_FRACTION * info["steps"]
         folder = min(folders, key=lambda f: abs(int(f.name[5:]) - wanted))
-        return ExpertPolicy(load_models(folder), deterministic=False), {
+        return ExpertPolicy(_load_models(folder), deterministic=False), {
             "checkpoint": folder.name}
     raise DatasetError(f"unknown source '{source}'")
 
@@ -425,10 +472,93 @@ def load_dataset(path: Path) -> Dataset:
 # ------------------------------------------------------------------------------ Minari
 
 
+# What Minari accepts as a dataset id, (namespace/)name-v<version> (minari.dataset's pattern,
+# with the version required): letters, digits, '_' and '-', namespaces separated by '/'.
+MINARI_ID = re.compile(r"(?:[-_\w][-_\w/]*[-_\w]+/)?[-_\w]+?-v\d+")
+
+
+def minari_root() -> Path:
+    """Where Minari keeps local datasets (``MINARI_DATASETS_PATH``, else ~/.minari/datasets);
+    unlike ``minari.storage.get_dataset_path`` this creates nothing."""
+    configured = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(configured) if configured else Path.home() / ".minari" / "datasets"
+
+
+def minari_ids(prefix: str, n_agents: int) -> list[str]:
+    """The ids ``export_minari`` writes: ``{prefix}-agent{j}-v0``."""
+    return [f"{prefix}-agent{j}-v0" for j in range(n_agents)]
+
+
+def check_minari_prefix(prefix: str, option: str = "--minari-id") -> str:
+    """``prefix`` if ``minari_ids`` makes well-formed ids of it; else ``DatasetError``."""
+    if re.search(r"-v\d+$", prefix):
+        raise DatasetError(f"{option} '{prefix}': give a prefix without a version (the "
+                           f"datasets are PREFIX-agent{{j}}-v0, here '{prefix}-agent0-v0', ...)")
+    if not MINARI_ID.fullmatch(f"{prefix}-v0"):
+        raise DatasetError(f"{option} '{prefix}': not a Minari id prefix (namespace/name: "
+                           "letters, digits, '_' and '-')")
+    return prefix
+
+
+def check_minari_id(dataset_id: str, option: str) -> str:
+    """``dataset_id`` if it is a well-formed Minari id; else ``DatasetError`` (one line)."""
+    if not MINARI_ID.fullmatch(dataset_id):
+        raise DatasetError(f"{option} '{dataset_id}': not a Minari dataset id (namespace/"
+                           "name-v0: letters, digits, '_' and '-', then a version)")
+    return dataset_id
+
+
+def check_new_minari_ids(ids: Sequence[str], option: str = "--minari-id") -> None:
+    """Every id well formed and not yet a local dataset, and the datasets folder writable;
+    else ``DatasetError`` (one line). Minari itself would fail only after creating folders."""
+    from study.io import check_output_folder
+
+    root = minari_root()
+    for dataset_id in ids:
+        check_minari_id(dataset_id, option)
+        if (root / dataset_id).exists():
+            raise DatasetError(f"{option}: a Minari dataset '{dataset_id}' exists already under "
+                               f"{root}; choose another id (Minari never overwrites one)")
+    try:
+        check_output_folder(root, "MINARI_DATASETS_PATH")
+    except ValueError as err:
+        raise DatasetError(str(err)) from None
+
+
+@contextlib.contextmanager
+def minari_removed_on_failure(ids: Sequence[str]) -> Iterator[None]:
+    """If the block fails, remove every folder it created for the Minari datasets ``ids``
+    (the datasets, and namespaces or the datasets folder that did not exist before)."""
+    created = []
+    for dataset_id in ids:
+        path = minari_root() / dataset_id
+        if path.exists():
+            continue  # not this block's to remove
+        while not path.parent.exists():
+            path = path.parent
+        created.append(path)  # the topmost folder that does not exist yet
+    try:
+        yield
+    except BaseException:
+        for path in created:
+            shutil.rmtree(path, ignore_errors=True)
+        raise
+
+
 def export_minari(dataset: Dataset, prefix: str) -> list[str]:
     """One Minari dataset per agent, ``{prefix}-agent{j}-v0`` (``data_format="arrow"``), under
     ``MINARI_DATASETS_PATH``. Its evaluation environment is the single-agent view
-    ``NodeRepair-v1`` of the same scenario with that agent learning."""
+    ``NodeRepair-v1`` of the same scenario with that agent learning. All or nothing: the ids
+    are checked first (``check_new_minari_ids``), and if writing fails, what was written is
+    removed."""
+    ids = minari_ids(prefix, dataset.n_agents)
+    check_new_minari_ids(ids)
+    with minari_removed_on_failure(ids):
+        _write_minari(dataset, ids)
+    return ids
+
+
+def _write_minari(dataset: Dataset, ids: list[str]) -> None:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
@@ -439,8 +569,7 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
     D = a["observations"].shape[-1]
     obs_space = gym.spaces.Box(-1.0, 1.0, (D,), np.float32)
     act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-    ids = []
-    for j in range(dataset.n_agents):
+    for j, dataset_id in enumerate(ids):
         episodes = []
         for e in range(dataset.n_episodes):
             L = int(a["lengths"][e])
@@ -454,7 +583,6 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
                 truncations=a["truncations"][e, :L].tolist(),
                 infos={},
             ))
-        dataset_id = f"{prefix}-agent{j}-v0"
         eval_env = dataclasses.replace(gym.spec("NodeRepair-v1"), kwargs={
             "scenario": dataset.metadata["scenario_name"], "agent": j,
             **dataset.metadata["scenario_overrides"]})
@@ -471,8 +599,6 @@ def export_minari(dataset: Dataset, prefix: str) -> list[str]:
                             "single-agent view NodeRepair-v1 (the other AUVs scripted).",
                 data_format="arrow",
             )
-        ids.append(dataset_id)
-    return ids
 
 
 def _code_version() -> str:

@@ -16,7 +16,7 @@ still reports the true episode return, repair rate, energy, collisions and net p
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -24,9 +24,11 @@ import numpy as np
 import torch
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from rl.config import ExpertConfig
+from rl.config import Bounds, ExpertConfig, check_hidden, read_json_object
 from rl.maisac import MAISACTrainer
 from rl.networks import BatchedMLP, agent_generators
+from study.config import ConfigError, load_scenario
+from study.core import NodeRepairCore
 from study.io import write_text_atomic
 
 
@@ -102,6 +104,28 @@ class GAILConfig:
     update_every: int = 4  # batched steps between discriminator updates
 
 
+GAIL_BOUNDS = {"learning_rate": Bounds(float, 0, 1, open_low=True),
+               "batch_size": Bounds(int, 1, 65_536), "update_every": Bounds(int, 1, 1_000_000)}
+
+
+def read_gail_config(path: Path) -> GAILConfig:
+    """A run's ``gail.json``, checked: ``ConfigError`` with one line naming the file and the
+    setting when it is unreadable, of the wrong shape, has unknown keys or bad values."""
+    data = read_json_object(path, "the GAIL run's settings")
+    known = [f.name for f in fields(GAILConfig)]
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key '{unknown[0]}' (allowed keys: "
+                          f"{', '.join(known)})")
+    values = {**asdict(GAILConfig()), **data}
+    if not isinstance(values["dataset"], str) or not values["dataset"]:
+        raise ConfigError(f"{path}: dataset must name the demonstrations file, "
+                          f"got {values['dataset']!r}")
+    for key, bounds in GAIL_BOUNDS.items():
+        bounds.check(values[key], f"{path}: {key}")
+    return GAILConfig(**{**values, "hidden": check_hidden(values["hidden"], f"{path}: hidden")})
+
+
 class GAILTrainer(MAISACTrainer):
     def __init__(self, config: ExpertConfig, out_dir: Path,
                  gail: GAILConfig | None = None) -> None:
@@ -110,21 +134,23 @@ class GAILTrainer(MAISACTrainer):
         if gail is None:
             if not saved.exists():
                 raise FileNotFoundError(f"{out_dir}: no gail.json (which dataset?)")
-            data = json.loads(saved.read_text(encoding="utf-8"))
-            gail = GAILConfig(**{**data, "hidden": tuple(data["hidden"])})
+            gail = read_gail_config(saved)
         self.gail = gail
         self._expert = self._load_expert(Path(gail.dataset))
         n_agents, _, obs_dim = self._expert["observations"].shape
         act_dim = self._expert["actions"].shape[2]
+        # Checked before MAISACTrainer.__init__, which starts the TensorBoard logs.
+        scenario = load_scenario(config.scenario, **config.overrides)
+        scenario_dim = NodeRepairCore(scenario, 1).layout.size
+        if n_agents != scenario.n_auvs or obs_dim != scenario_dim:
+            raise ValueError(f"{gail.dataset} does not match scenario '{scenario.name}': "
+                             f"dataset has {n_agents} agents with {obs_dim} observations, the "
+                             f"scenario {scenario.n_auvs} AUVs with {scenario_dim}")
         self.discriminator = Discriminator(n_agents, obs_dim, act_dim, gail.hidden,
                                            [config.seed * 1000 + 500 + j
                                             for j in range(n_agents)], gail.learning_rate)
         self._disc_batches = torch.Generator().manual_seed(config.seed + 11)
         super().__init__(config, out_dir)
-        if n_agents != self.n_auvs or obs_dim != self.core.layout.size:
-            raise ValueError(f"{gail.dataset} does not match scenario '{self.scenario.name}': "
-                             f"dataset has {n_agents} agents with {obs_dim} observations, the "
-                             f"scenario {self.n_auvs} AUVs with {self.core.layout.size}")
         self._attach_rewards()
         out_dir.mkdir(parents=True, exist_ok=True)
         write_text_atomic(saved, json.dumps(asdict(gail), indent=2))

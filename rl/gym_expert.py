@@ -17,11 +17,15 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from study.config import ConfigError
 from study.io import write_text_atomic
+
+if TYPE_CHECKING:
+    import gymnasium
 
 
 def _mean_return(env, act, episodes: int, seed: int) -> float:
@@ -37,19 +41,41 @@ def _mean_return(env, act, episodes: int, seed: int) -> float:
     return float(np.mean(totals))
 
 
+def check_gym_env(env_id: str) -> gymnasium.Env:
+    """``gym.make(env_id)`` if it is an environment SAC and the offline learners can use (Box
+    observation and action spaces); else ``ConfigError`` with one line."""
+    import gymnasium as gym
+
+    try:
+        env = gym.make(env_id)
+    except (gym.error.Error, ImportError, ValueError, TypeError) as err:
+        detail = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"--env '{env_id}': cannot make it: {detail}") from None
+    for what, space in (("observation", env.observation_space), ("action", env.action_space)):
+        if not isinstance(space, gym.spaces.Box):
+            env.close()
+            raise ConfigError(f"--env '{env_id}': SAC needs a continuous (Box) {what} space, "
+                              f"it has {space}")
+    return env
+
+
 def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out_dir: Path,
                     seed: int = 0, action_noise: float = 0.0) -> dict[str, Any]:
-    import gymnasium as gym
+    """Train, roll out, write the Minari dataset, then ``out_dir``'s ``expert.zip`` and
+    ``expert.json``. The environment and the dataset id are checked before any training; if
+    writing the dataset fails, what was written of it is removed and ``out_dir`` is not
+    touched."""
     import minari
     from minari.data_collector import EpisodeBuffer
     from stable_baselines3 import SAC
 
+    from rl.dataset import check_new_minari_ids, minari_removed_on_failure
+
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    env = gym.make(env_id)
+    check_new_minari_ids([dataset_id])
+    env = check_gym_env(env_id)
     model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
     model.learn(steps, progress_bar=False)
-    model.save(out_dir / "expert.zip")
     space = env.action_space
     half_range = (space.high - space.low) / 2.0
     noise = np.random.default_rng([seed, 0x4015E])
@@ -85,15 +111,18 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
     random_return = _mean_return(
         env, lambda o: rng.uniform(space.low, space.high).astype(space.dtype),
         reference_episodes, 50_000)
-    minari.create_dataset_from_buffers(
-        dataset_id, buffers, env=env_id, eval_env=env_id,
-        algorithm_name=(f"Stable-Baselines3 SAC, {steps} steps, " + (
-            f"deterministic actions + Gaussian noise σ = {action_noise} of the half-range"
-            if action_noise else "sampled actions")),
-        author="auv-node-repair", author_email="none@localhost",
-        code_permalink="rl/gym_expert.py", description=f"SAC expert rollouts on {env_id}",
-        ref_min_score=random_return, ref_max_score=expert_return,
-        data_format="arrow")
+    with minari_removed_on_failure([dataset_id]):
+        minari.create_dataset_from_buffers(
+            dataset_id, buffers, env=env_id, eval_env=env_id,
+            algorithm_name=(f"Stable-Baselines3 SAC, {steps} steps, " + (
+                f"deterministic actions + Gaussian noise σ = {action_noise} of the half-range"
+                if action_noise else "sampled actions")),
+            author="auv-node-repair", author_email="none@localhost",
+            code_permalink="rl/gym_expert.py", description=f"SAC expert rollouts on {env_id}",
+            ref_min_score=random_return, ref_max_score=expert_return,
+            data_format="arrow")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model.save(out_dir / "expert.zip")
     summary = {"env": env_id, "dataset_id": dataset_id, "expert_steps": steps,
                "episodes": episodes, "action_noise": action_noise,
                "expert_return": expert_return,
