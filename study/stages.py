@@ -11,7 +11,6 @@ The learners live in ``rl/``; they are imported inside the runners, so registeri
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -126,34 +125,17 @@ def check_offline_settings(settings: dict[str, Any]) -> None:
     if unknown:
         raise ConfigError(f"stages: unknown offline setting '{unknown[0]}' (known: "
                           f"{', '.join(known)})")
+    # One source of the allowed values: the ranges train-offline checks (rl/config.py).
+    from rl.config import OFFLINE_BOUNDS, PRECISIONS, check_choice, check_hidden
+
     for key, value in settings.items():
-        if key in ("reward_scale", "actor_lr", "cql_weight", "cql_target_gap", "bc_weight",
-                   "expectile", "temperature"):
-            # A weight may be 0: plain SAC on the data, no cloning term, or (IQL's temperature)
-            # behaviour cloning.
-            zero_allowed = key in ("cql_weight", "bc_weight", "temperature")
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    math.isfinite(value)):
-                raise ConfigError(f"stages: {key} must be a finite number, got {value!r}")
-            if key == "expectile":
-                if not 0 < value < 1:
-                    raise ConfigError(f"stages: expectile must be a number in (0, 1), "
-                                      f"got {value!r}")
-            elif key != "cql_target_gap" and not (value >= 0 if zero_allowed else value > 0):
-                raise ConfigError(f"stages: {key} must be a number "
-                                  f"{'>=' if zero_allowed else '>'} 0, got {value!r}")
-        elif key == "precision":
-            if value not in ("fp32", "bf16"):
-                raise ConfigError(f"stages: precision must be fp32 or bf16, got {value!r}")
+        name = f"stages: {key}"
+        if key == "precision":
+            check_choice(value, PRECISIONS, name)
         elif key == "hidden":
-            if not (isinstance(value, list | tuple) and value
-                    and all(isinstance(v, int) and v >= 1 for v in value)):
-                raise ConfigError(f"stages: hidden must be a list of positive integers, "
-                                  f"got {value!r}")
-        elif not isinstance(value, int) or isinstance(value, bool) or value < (
-                0 if key == "eval_every" else 1):
-            raise ConfigError(f"stages: {key} must be an integer >= "
-                              f"{0 if key == 'eval_every' else 1}, got {value!r}")
+            check_hidden(value, name)
+        else:
+            OFFLINE_BOUNDS[key].check(value, name)
 
 
 def _offline_config(algo: str, settings: Mapping[str, Any], seed: int):

@@ -168,9 +168,9 @@ def test_a_bad_expectile_is_refused():
 @pytest.mark.parametrize(("settings", "message"), [
     ({"expectile": 1.0}, "expectile must be a number in \\(0, 1\\)"),
     ({"expectile": 0}, "expectile must be a number in \\(0, 1\\)"),
-    ({"expectile": math.nan}, "expectile must be a finite number"),
-    ({"expectile": True}, "expectile must be a finite number"),
-    ({"temperature": -1.0}, "temperature must be a number >= 0"),
+    ({"expectile": math.nan}, "expectile must be a number in \\(0, 1\\)"),
+    ({"expectile": True}, "expectile must be a number in \\(0, 1\\)"),
+    ({"temperature": -1.0}, "temperature must be a finite number >= 0"),
     ({"temperature": math.inf}, "temperature must be a finite number"),
 ])
 def test_stage_settings_refuse_a_bad_iql_setting(settings, message):
