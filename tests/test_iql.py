@@ -11,20 +11,14 @@ import torch
 
 from rl.bc import BC, BCConfig
 from rl.iql import IQL, IQLConfig, advantage_weights, expectile_loss
-from tests.test_maicql import ACT, OBS, random_batch
+from tests.test_maicql import ACT, OBS, random_batch, train_batched_and_separately
 
 CONFIG = IQLConfig(hidden=(16, 16))
 
 
 def test_batched_agents_equal_separately_trained_single_agents():
-    seeds = [11, 22, 33]
-    batched = IQL(3, OBS, ACT, seeds, CONFIG)
-    singles = [IQL(1, OBS, ACT, [seed], CONFIG) for seed in seeds]
-    for step in range(5):
-        batch = random_batch(3, step)
-        batched.update(batch)
-        for j, single in enumerate(singles):
-            single.update({key: value[j:j + 1] for key, value in batch.items()})
+    batched, singles = train_batched_and_separately(
+        lambda n, seeds: IQL(n, OBS, ACT, seeds, CONFIG), [11, 22, 33])
     for j, single in enumerate(singles):
         for network in ("actor", "critic", "critic_target", "value"):
             for mine, theirs in zip(getattr(batched, network).parameters(),

@@ -24,15 +24,23 @@ def random_batch(n_agents: int, seed: int) -> dict[str, torch.Tensor]:
     }
 
 
-def test_batched_agents_equal_separately_trained_single_agents():
-    seeds = [11, 22, 33]
-    batched = MAICQL(3, OBS, ACT, seeds, CONFIG)
-    singles = [MAICQL(1, OBS, ACT, [seed], CONFIG) for seed in seeds]
-    for step in range(5):
-        batch = random_batch(3, step)
+def train_batched_and_separately(make, seeds: list[int], steps: int = 5):
+    """One learner of len(seeds) batched agents and one single-agent learner per seed,
+    ``make(n_agents, seeds)``, trained on the same random batches (agent j's slice to
+    single learner j)."""
+    batched = make(len(seeds), seeds)
+    singles = [make(1, [seed]) for seed in seeds]
+    for step in range(steps):
+        batch = random_batch(len(seeds), step)
         batched.update(batch)
         for j, single in enumerate(singles):
             single.update({key: value[j:j + 1] for key, value in batch.items()})
+    return batched, singles
+
+
+def test_batched_agents_equal_separately_trained_single_agents():
+    batched, singles = train_batched_and_separately(
+        lambda n, seeds: MAICQL(n, OBS, ACT, seeds, CONFIG), [11, 22, 33])
     for j, single in enumerate(singles):
         for mine, theirs in zip(batched.actor.parameters(), single.actor.parameters(),
                                 strict=True):
