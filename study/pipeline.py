@@ -216,6 +216,7 @@ class Job:
     needs: tuple[str, ...]  # keys of the jobs whose folders it reads
     context: StageContext | EvaluationContext
     spec: dict[str, Any] = field(compare=False)  # job.json: what determines the result
+    mixture: str = ""  # the dataset mixture its data came from; '' for a job that reads none
 
     @property
     def out_dir(self) -> Path:
@@ -258,6 +259,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
     stage_names = stages_for(config.methods)
     data_stages = _data_stages(stage_names)
     mixtures: tuple[str | None, ...] = config.mixtures or (None,)
+    single_mixture = config.stages.get(DATASET_STAGE, {}).get("mixture", "expert")
     reward_digest = _designed_reward_digest(config.reward)
     for scenario_name, scenario in scenarios.items():
         scenario_json = scenario.model_dump(mode="json")
@@ -287,7 +289,8 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                         out_dir=study_dir / stage / key, reward=config.reward)
                     made[(stage, mixture)] = Job(
                         key, stage, f"{stage} / {where.replace('|', ' / ')} / seed {seed}",
-                        tuple(j.key for j in upstream.values()), context, spec)
+                        tuple(j.key for j in upstream.values()), context, spec,
+                        (mixture or single_mixture) if stage in data_stages else "")
                     jobs.append(made[(stage, mixture)])
             for method in config.methods:
                 needs_names = get_method(method).needs
@@ -311,26 +314,12 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                     jobs.append(Job(key, "evaluate",
                                     f"evaluate {method} / {where.replace('|', ' / ')} / seed "
                                     f"{seed}", tuple(j.key for j in needs.values()), context,
-                                    spec))
+                                    spec, (mixture or single_mixture) if reads_data else ""))
     return jobs
 
 
 def _where(scenario: str, mixture: str | None) -> str:
     return scenario if mixture is None else f"{scenario}|{mixture}"
-
-
-def job_mixture(job: Job, config: StudyConfig) -> str:
-    """The dataset mixture a job's data came from: the ladder's, else the dataset stage's
-    setting for every job that reads the data; '' for a job that reads none."""
-    if "mixture" in job.spec:
-        return job.spec["mixture"]
-    stage_names = stages_for(config.methods)
-    data_stages = _data_stages(stage_names)
-    names = (get_method(job.context.method).needs if isinstance(job.context, EvaluationContext)
-             else (job.stage,))
-    if any(n in data_stages for n in names):
-        return config.stages.get(DATASET_STAGE, {}).get("mixture", "expert")
-    return ""
 
 
 def _designed_reward_digest(name: str) -> str:
@@ -484,7 +473,7 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
                   "folder": str(j.out_dir.relative_to(study_dir)),
                   "method": getattr(j.context, "method", None),
                   "scenario": j.spec["scenario_source"],
-                  "mixture": job_mixture(j, config),
+                  "mixture": j.mixture,
                   "seed": j.context.seed} for j in jobs],
     }
     write_text_atomic(path, json.dumps(manifest, indent=2))

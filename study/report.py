@@ -15,7 +15,6 @@ from __future__ import annotations
 import base64
 import csv
 import html
-import json
 import math
 import platform
 import re
@@ -198,8 +197,8 @@ def read_runs(manifest_path: Path) -> StudyRuns:
     manifest_path = Path(manifest_path)
     if not manifest_path.exists():
         raise FileNotFoundError(f"{manifest_path}: no study manifest (run the study first)")
-    manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     results = load_results(manifest_path)
+    manifest = results.manifest
     shown = table_mixture(results.config)
     evaluate_dirs, stage_dirs = {}, {}
     for job in results.jobs.itertuples():

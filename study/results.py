@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,7 @@ class StudyResults:
     config: dict[str, Any]  # the study config as the manifest (or study.toml) records it
     episodes: pd.DataFrame
     jobs: pd.DataFrame  # one row per job: key, stage, label, folder, method, scenario, …
+    manifest: dict[str, Any] = field(default_factory=dict)  # runs/<study>/manifest.json
 
     @property
     def per_seed(self) -> pd.DataFrame:
@@ -142,16 +143,14 @@ def _from_runs(manifest_path: Path) -> StudyResults:
     episodes = (pd.concat(parts, ignore_index=True) if parts
                 else pd.DataFrame(columns=list(EPISODE_FRAME_COLUMNS)))
     episodes["normalised_score"] = _normalised(episodes, references)
-    return StudyResults(study_dir, config, _typed(episodes), job_frame)
+    return StudyResults(study_dir, config, _typed(episodes), job_frame, manifest)
 
 
 def _from_report(folder: Path) -> StudyResults:
     parquet, csv = folder / "episodes.parquet", folder / "episodes.csv"
     try:
-        episodes = pd.read_parquet(parquet) if parquet.exists() else pd.read_csv(
-            csv, keep_default_na=False, na_values={c: ["", "nan", "NaN"]
-                                                   for c in EPISODE_FRAME_COLUMNS
-                                                   if c not in ("method", "scenario", "mixture")})
+        # An empty mixture reads back as NaN from the CSV; _typed makes it '' again.
+        episodes = pd.read_parquet(parquet) if parquet.exists() else pd.read_csv(csv)
     except Exception as err:  # pyarrow and pandas raise many kinds for a broken file
         raise ResultsError(f"{parquet if parquet.exists() else csv}: cannot read it "
                            f"({_reason(err)})") from None
