@@ -53,7 +53,8 @@ register_method(MethodSpec(
     "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator"))
 register_method(MethodSpec(
     "bound", "bound", None,
-    "LP-relaxation upper bound of the planning model's net profit (docs/model.md)",
+    "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "
+    "the scenario's speed range (docs/model.md)",
     run_episodes=_plan_bound_episodes))
 for _method in ALLOCATOR_METHODS:
     register_allocator(_method, _allocator(_method))

@@ -14,7 +14,9 @@ within the horizon. This is a team orienteering problem with a cost (``solvers.o
   thrust limit; the hover energy is Eq. 5 at the node for the repair time;
 - every route ends wherever it is (a free end point).
 
-The plan tries a few cruise speeds and keeps the best. ``solve_plan_milp`` solves the same
+The plan tries a few cruise speeds within the scenario's own speed range
+(``auv.speed_min_mps``..``auv.speed_max_mps``; ``cruise_speeds``) and keeps the best; the plan
+and the bound say which speeds they tried. ``solve_plan_milp`` solves the same
 planning model exactly (cvxpy + HiGHS, MTZ time constraints) for small instances and its LP
 relaxation is an upper bound. Both bound the *planning model*: the simulator adds collisions,
 failures during the episode and the discretisation of arrival, which the model leaves out.
@@ -35,6 +37,10 @@ from study.world.core import NodeRepairCore
 from study.world.energy import drag_exponent, drag_power_coefficient
 from study.world.ocean import CurrentField
 
+# The cruise speeds tried by default (m/s), before they are fitted to a scenario's speed range.
+# In the default range [0, 2] m/s they are tried as they are (so are the plans and the bound).
+DEFAULT_CRUISE_SPEEDS = (0.5, 0.75, 1.0, 1.5, 2.0)
+
 
 @dataclass(frozen=True)
 class PlanSettings:
@@ -44,7 +50,9 @@ class PlanSettings:
     ``iterations=None`` searches for ``time_limit_s`` instead, with ``ortools_seconds`` of it
     for OR-Tools. 5000 iterations matched or beat 0.3 s of the timed search on the presets."""
 
-    cruise_speeds: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0)  # m/s, tried in turn
+    # m/s, tried in turn after ``cruise_speeds`` fits them to the scenario's speed range;
+    # None: DEFAULT_CRUISE_SPEEDS and the scenario's own top speed.
+    cruise_speeds: tuple[float, ...] | None = None
     iterations: int | None = 5000  # per cruise speed
     ortools_solutions: int = 50  # OR-Tools solutions before its first plan is handed over
     time_limit_s: float = 0.3  # per cruise speed, when iterations is None
@@ -61,6 +69,7 @@ class RepairPlan:
     planned_repairs: int
     planned_energy_j: float
     to_repair: int  # 𝓑 the plan assumed (nodes damaged at planning time)
+    speeds_tried: tuple[float, ...] = ()  # the cruise speeds the plan was chosen among
 
 
 @dataclass(frozen=True)
@@ -75,6 +84,22 @@ class PlanningModel:
 
 
 # ------------------------------------------------------------------------------ leg costs
+
+
+def cruise_speeds(config: ScenarioConfig, settings: PlanSettings = PlanSettings()
+                  ) -> tuple[float, ...]:
+    """The cruise speeds to try in ``config``: each candidate of ``settings`` (by default
+    ``DEFAULT_CRUISE_SPEEDS`` and the scenario's top speed) clipped into the scenario's range
+    ``auv.speed_min_mps``..``auv.speed_max_mps``, without repeats, slowest first.
+
+    A plan at a speed the vehicles cannot fly would plan (and bound) for vehicles the
+    scenario does not have; clipping keeps every speed that fits unchanged, so in the default
+    range [0, 2] m/s the speeds are exactly ``DEFAULT_CRUISE_SPEEDS``."""
+    low, high = config.auv.speed_min_mps, config.auv.speed_max_mps
+    candidates = (settings.cruise_speeds if settings.cruise_speeds is not None
+                  else (*DEFAULT_CRUISE_SPEEDS, high))
+    return tuple(sorted({min(max(float(v), low), high) for v in candidates}))
+
 
 
 def leg_energy_and_steps(
@@ -173,9 +198,11 @@ def planning_model(core: NodeRepairCore, world: int, cruise_speed: float,
 
 def plan_world(core: NodeRepairCore, world: int = 0,
                settings: PlanSettings = PlanSettings()) -> RepairPlan:
-    """The best plan over the cruise speeds tried, for one world of a core."""
+    """The best plan over the cruise speeds tried (``cruise_speeds``), for one world of a
+    core; ties go to the slower speed."""
     best: RepairPlan | None = None
-    for speed in settings.cruise_speeds:
+    speeds = cruise_speeds(core.config, settings)
+    for speed in speeds:
         model = planning_model(core, world, speed)
         if settings.iterations is not None:
             solution = solve_routing(model.problem, time_limit_s=None,
@@ -192,7 +219,7 @@ def plan_world(core: NodeRepairCore, world: int = 0,
                                                                               1e-300)
         plan = RepairPlan(routes, speed, solution.objective, repairs,
                           energy if model.omega_per_j > 0 else math.nan,
-                          max(int(core.state.to_repair[world]), 1))
+                          max(int(core.state.to_repair[world]), 1), speeds)
         if best is None or plan.objective > best.objective + 1e-12:
             best = plan
     assert best is not None
@@ -340,11 +367,18 @@ def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0,
                       time.perf_counter() - started)
 
 
+def plan_bounds_by_speed(core: NodeRepairCore, world: int = 0,
+                         settings: PlanSettings = PlanSettings()) -> dict[float, float]:
+    """The LP relaxation's bound of the planning model at each cruise speed tried
+    (``cruise_speeds``: the scenario's own speed range), by speed."""
+    return {speed: solve_plan_milp(planning_model(core, world, speed).problem,
+                                   relaxation_only=True).lp_bound
+            for speed in cruise_speeds(core.config, settings)}
+
+
 def plan_bound(core: NodeRepairCore, world: int = 0,
                settings: PlanSettings = PlanSettings()) -> float:
-    """An upper bound on δ·μ − ω·G of every plan of the planning model (any cruise speed of
-    ``settings``): the largest LP relaxation over those speeds. See docs/model.md for what it
-    does and does not bound."""
-    return max(solve_plan_milp(planning_model(core, world, speed).problem,
-                               relaxation_only=True).lp_bound
-               for speed in settings.cruise_speeds)
+    """An upper bound on δ·μ − ω·G of every plan of the planning model (any cruise speed
+    tried, ``plan_bounds_by_speed``): the largest LP relaxation over those speeds. See
+    docs/model.md for what it does and does not bound."""
+    return max(plan_bounds_by_speed(core, world, settings).values())

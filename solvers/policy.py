@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from solvers.planner import PlanSettings, RepairPlan, plan_bound, plan_world
+from solvers.planner import PlanSettings, RepairPlan, cruise_speeds, plan_bound, plan_world
 from study.world.allocation import NO_TARGET
 from study.world.config import ScenarioConfig
 from study.world.core import NodeRepairCore
@@ -65,8 +65,9 @@ class PlanFollower:
         for w in np.flatnonzero(failed.any(axis=1)):
             # Re-plan at the speed already chosen or faster: a late failure may need haste.
             speed = self.plans[w].cruise_speed
-            faster = tuple(v for v in self.replan_settings.cruise_speeds if v >= speed)
-            settings = replace(self.replan_settings, cruise_speeds=faster)
+            faster = tuple(v for v in cruise_speeds(core.config, self.replan_settings)
+                           if v >= speed)
+            settings = replace(self.replan_settings, cruise_speeds=faster or (speed,))
             self.plans[w] = plan_world(core, int(w), settings)
         self._known_damage = core.damaged.copy()
         self._controller.cruise_speed = np.array([[plan.cruise_speed] for plan in self.plans])
