@@ -200,14 +200,15 @@ class NodeRepairEvaluator:
     """The study's evaluation protocol in the node-repair world (all episodes at once)."""
 
     def __init__(self, scenario: ScenarioConfig, data: OfflineData, seed: int) -> None:
-        from study.world.core import NodeRepairCore
+        from study.world.core import ACTION_SIZE, NodeRepairCore
 
         dim = NodeRepairCore(scenario, 1).layout.size
-        if data.n_agents != scenario.n_auvs or data.observations.shape[2] != dim:
+        found = (data.n_agents, data.observations.shape[2], data.actions.shape[2])
+        if found != (scenario.n_auvs, dim, ACTION_SIZE):
             raise OfflineDataError(
                 f"{data.source} does not match scenario '{scenario.name}': dataset has "
-                f"{data.n_agents} agents with {data.observations.shape[2]} observations, the "
-                f"scenario {scenario.n_auvs} AUVs with {dim}")
+                f"{found[0]} agents with {found[1]} observations and {found[2]} actions, the "
+                f"scenario {scenario.n_auvs} AUVs with {dim} and {ACTION_SIZE}")
         self.scenario, self.seed = scenario, seed
 
     def __call__(self, learner: Learner, episodes: int) -> dict[str, float]:

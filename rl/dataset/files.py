@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from rl.dataset.schema import FORMAT, READABLE_VERSIONS, TERM_KEYS, VERSION, Dataset, DatasetError
+from study.world.core import ACTION_SIZE, SPACE_BOUNDS, ObservationLayout
 from study.world.io import atomic_file
 
 
@@ -79,6 +80,42 @@ def read_metadata(path: Path) -> dict[str, Any]:
     return _parse_metadata(path, entry)
 
 
+def _check_contents(path: Path, arrays: dict[str, np.ndarray], metadata: dict[str, Any]) -> None:
+    """What the shapes and dtypes alone do not say: at least one episode, the sizes of the
+    world the metadata names, finite numbers within the agents' spaces. Checked before the
+    checksum, so a file edited on purpose (its checksum recomputed) is refused all the same:
+    a NaN or an action of 10⁶ would otherwise train to a NaN score, and a wrong size fail
+    only at the first evaluation."""
+    E, _, N, A = arrays["actions"].shape
+    D = arrays["observations"].shape[3]
+    if E == 0:
+        raise DatasetError(f"{path}: holds no episodes")
+    agents = metadata.get("n_agents", N)
+    if agents != N:
+        raise DatasetError(f"{path}: arrays of {N} agents, the metadata says {agents}")
+    if A != ACTION_SIZE:
+        raise DatasetError(f"{path}: actions of size {A}, the node-repair world's are of size "
+                           f"{ACTION_SIZE}")
+    if ObservationLayout(N).size != D:
+        raise DatasetError(f"{path}: observations of size {D}, the node-repair world's with "
+                           f"{N} AUVs are of size {ObservationLayout(N).size}")
+    low, high = SPACE_BOUNDS
+    for key in ("observations", "actions", "rewards", *TERM_KEYS):
+        value = arrays[key]
+        # A reward term is NaN where it is unknown (the replay mixture); never infinite.
+        bad = np.isinf(value) if key in TERM_KEYS else ~np.isfinite(value)
+        if bad.any():
+            where = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise DatasetError(f"{path}: array '{key}' holds {value[where]} at {where}: every "
+                               "value must be finite")
+    for key in ("observations", "actions"):
+        outside = (arrays[key] < low) | (arrays[key] > high)
+        if outside.any():
+            where = tuple(int(i) for i in np.argwhere(outside)[0])
+            raise DatasetError(f"{path}: array '{key}' holds {arrays[key][where]} at {where}, "
+                               f"outside its space [{low:g}, {high:g}]")
+
+
 def load_dataset(path: Path) -> Dataset:
     """Read and validate a dataset; ``DatasetError`` (one line, naming the file) if unusable."""
     path = Path(path)
@@ -112,6 +149,7 @@ def load_dataset(path: Path) -> Dataset:
                                f"{prefix} first")
     if np.any(arrays["lengths"] < 1) or np.any(arrays["lengths"] > T):
         raise DatasetError(f"{path}: episode lengths outside 1..{T}")
+    _check_contents(path, arrays, metadata)
     covered = metadata if metadata["version"] >= 2 else None  # version 1: arrays only
     if metadata.get("checksum") != checksum(arrays, covered):
         raise DatasetError(f"{path}: checksum mismatch: the file was modified or corrupted")

@@ -48,6 +48,10 @@ from study.world.ocean import CurrentField, current_at
 from study.world.threads import run_in_chunks
 
 REWARD_TERMS = ("energy", "repair", "collision", "priority")
+# Each agent's spaces (study.world.env, study.world.gym_env): an action is ACTION_SIZE numbers,
+# and every entry of an action or an observation lies within SPACE_BOUNDS.
+ACTION_SIZE = 2
+SPACE_BOUNDS = (-1.0, 1.0)
 ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
 
 

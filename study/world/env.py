@@ -73,7 +73,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from study.world.config import ScenarioConfig, load_scenario
-from study.world.core import REWARD_TERMS, NodeRepairCore
+from study.world.core import ACTION_SIZE, REWARD_TERMS, SPACE_BOUNDS, NodeRepairCore
 from study.world.metrics import episode_metrics
 
 
@@ -95,10 +95,10 @@ class NodeRepairParallelEnv(ParallelEnv):
         obs_dim = self.core.layout.size
         # PettingZoo requires the same space object on every call: build them once.
         self._observation_spaces = {
-            a: spaces.Box(-1.0, 1.0, (obs_dim,), np.float32) for a in self.possible_agents
+            a: spaces.Box(*SPACE_BOUNDS, (obs_dim,), np.float32) for a in self.possible_agents
         }
         self._action_spaces = {
-            a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents
+            a: spaces.Box(*SPACE_BOUNDS, (ACTION_SIZE,), np.float32) for a in self.possible_agents
         }
         self._actions = np.zeros((1, config.n_auvs, 2))
         self._last_observations = np.zeros((config.n_auvs, obs_dim), dtype=np.float32)

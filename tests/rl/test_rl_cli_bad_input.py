@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rl.__main__ import main
@@ -120,6 +121,37 @@ def delete(relative: str) -> Damage:
 
 
 DELETE = object()
+
+
+def tampered_dataset(change: Callable[[dict], dict]) -> Damage:
+    """A copy of the module's dataset whose arrays ``change`` rewrites, saved with a fresh
+    checksum (so only the contents can give it away); ``{DATA}`` then names the copy."""
+    def damage(tmp: Path, names: dict[str, str]) -> None:
+        from rl.dataset import Dataset, load_dataset, save_dataset
+
+        dataset = load_dataset(Path(names["DATA"]))
+        arrays = change({k: v.copy() for k, v in dataset.arrays.items()})
+        path = save_dataset(Dataset(arrays, dataset.metadata), tmp / "tampered.npz")
+        names["DATA"] = str(path)
+    return damage
+
+
+def _set(key: str, index: tuple, value: float) -> Callable[[dict], dict]:
+    def change(arrays: dict) -> dict:
+        arrays[key][index] = value
+        return arrays
+    return change
+
+
+def _actions_of_size(size: int) -> Callable[[dict], dict]:
+    def change(arrays: dict) -> dict:
+        arrays["actions"] = arrays["actions"][..., :1].repeat(size, axis=-1)
+        return arrays
+    return change
+
+
+def _no_episodes(arrays: dict) -> dict:
+    return {k: v[:0] for k, v in arrays.items()}
 
 
 def _inputs(tmp: Path, runs: Runs, argv: list[str]) -> dict[str, str]:
@@ -334,6 +366,24 @@ CASES: list[tuple[list[str], str] | tuple[list[str], str, Damage]] = [
     ([*OFFLINE, "--dataset", "{FOLDER}", "--out", "{TMP}/o"], "not a readable dataset"),
     ([*OFFLINE, "--dataset", "{TMP}/missing.npz", "--out", "{TMP}/o"], "no such dataset file"),
     ([*ON_DATA, "--scenario", "atlantis", "--out", "{TMP}/o"], "unknown scenario"),
+    # --- datasets whose contents are wrong, though their checksum fits (issue 25)
+    ([*ON_DATA, "--out", "{TMP}/o"], "'observations' holds nan at (0, 3, 1, 2)",
+     tampered_dataset(_set("observations", (0, 3, 1, 2), np.nan))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "'actions' holds nan",
+     tampered_dataset(_set("actions", (1, 0, 0, 0), np.nan))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "'rewards' holds inf",
+     tampered_dataset(_set("rewards", (0, 0, 0), np.inf))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "'reward_term/energy' holds -inf",
+     tampered_dataset(_set("reward_term/energy", (0, 0, 0), -np.inf))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "'actions' holds 1000000.0 at (0, 2, 0, 1), outside its "
+     "space [-1, 1]", tampered_dataset(_set("actions", (0, 2, 0, 1), 1e6))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "'observations' holds -1.5",
+     tampered_dataset(_set("observations", (0, 0, 0, 0), -1.5))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "actions of size 3, the node-repair world's are of size 2",
+     tampered_dataset(_actions_of_size(3))),
+    ([*ON_DATA, "--out", "{TMP}/o"], "holds no episodes", tampered_dataset(_no_episodes)),
+    ([*GAIL, "--out", "{TMP}/o"], "'observations' holds nan",
+     tampered_dataset(_set("observations", (0, 3, 1, 2), np.nan))),
     ([*OFFLINE, "--minari-dataset", "nosuch/thing-v0", "--out", "{TMP}/o"],
      "Minari dataset 'nosuch/thing-v0': cannot load"),
     ([*OFFLINE, "--minari-dataset", "bad id", "--out", "{TMP}/o"], "not a Minari dataset id"),
