@@ -22,11 +22,13 @@ command prints one ``error:`` line and exits with status 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pickletools
 import re
 import sys
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -35,6 +37,7 @@ from pydantic import Field
 from rl.cli_options import add_options, given
 from rl.config import MAX_SEED, ExpertConfig, Integer, Number, SACConfig, read_json_object
 from study.world.config import ConfigError, StrictModel, parse_override
+from study.world.interrupts import INTERRUPTED, exit_process, interrupted_line, interruptible
 
 if TYPE_CHECKING:
     from rl.offline import OfflineConfig
@@ -119,18 +122,28 @@ def _run_kind(folder: Path) -> str | None:
     return "train-expert" if isinstance(config, dict) and "sac" in config else "other"
 
 
-def _out_folder(text: str, command: str) -> Path:
+@contextlib.contextmanager
+def _owned_out(text: str, command: str) -> Iterator[Path]:
     """``--out`` of ``command``: a folder that can be written and is new, empty or one of
-    ``command``'s own runs (never another command's run, nor a folder of other files)."""
+    ``command``'s own runs (never another command's run, nor a folder of other files), owned
+    by this process for the block (``study.world.io.hold_folder``): a second command on the
+    same folder is refused in one line naming the first, so no run is trained twice at once.
+    Checked under the lock, so that what it found still holds while the command runs."""
+    from study.world.io import FolderInUse, hold_folder
+
     if not text.strip():
         raise ConfigError("--out must name a folder, got ''")
     out = _writable(Path(text), "--out")
-    kind = _run_kind(out)
-    if kind is not None and kind != command:
-        what = "files of something else" if kind == "other" else f"a {kind} run"
-        raise ConfigError(f"--out {out}: holds {what}, not a {command} run; choose another "
-                          "--out")
-    return out
+    try:
+        with hold_folder(out, "--out"):
+            kind = _run_kind(out)
+            if kind is not None and kind != command:
+                what = "files of something else" if kind == "other" else f"a {kind} run"
+                raise ConfigError(f"--out {out}: holds {what}, not a {command} run; choose "
+                                  "another --out")
+            yield out
+    except FolderInUse as err:
+        raise ConfigError(str(err)) from None
 
 
 def _out_file(text: str) -> Path:
@@ -286,51 +299,51 @@ def _expert_config(args: argparse.Namespace, command: str,
 def _train_expert(args: argparse.Namespace) -> int:
     from rl.maisac import MAISACTrainer
 
-    out = _out_folder(args.out, "train-expert")
-    config = _expert_config(args, "train-expert", SHAPING_OPTIONS)
-    if args.resume:  # the run's own config, with --steps if given
-        if not (out / "config.json").exists():
-            raise ConfigError(f"{out}: no run to resume (no config.json)")
-        _check_resumable(out)
-        expert = MAISACTrainer.resume(out, args.steps).train(progress=not args.quiet)
-    else:
-        if (out / "checkpoints" / "latest").exists():
-            raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
-                              "choose another --out")
-        expert = MAISACTrainer(config, out).train(progress=not args.quiet)
-    evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
-    print(json.dumps({"expert": str(expert), "evaluation_mean": evaluation["mean"]}, indent=2))
-    return 0
+    with _owned_out(args.out, "train-expert") as out:
+        config = _expert_config(args, "train-expert", SHAPING_OPTIONS)
+        if args.resume:  # the run's own config, with --steps if given
+            if not (out / "config.json").exists():
+                raise ConfigError(f"{out}: no run to resume (no config.json)")
+            _check_resumable(out)
+            expert = MAISACTrainer.resume(out, args.steps).train(progress=not args.quiet)
+        else:
+            if (out / "checkpoints" / "latest").exists():
+                raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
+                                  "choose another --out")
+            expert = MAISACTrainer(config, out).train(progress=not args.quiet)
+        evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
+        print(json.dumps({"expert": str(expert), "evaluation_mean": evaluation["mean"]}, indent=2))
+        return 0
 
 
 def _train_gail(args: argparse.Namespace) -> int:
     from rl.dataset import DatasetError
     from rl.gail import GAILConfig, GAILTrainer, read_gail_config
 
-    out = _out_folder(args.out, "train-gail")
-    config = _expert_config(args, "train-gail")
-    try:
-        if args.resume:
-            if not (out / "gail.json").exists():
-                raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
-            read_gail_config(out / "gail.json")
-            _check_resumable(out)
-            trainer = GAILTrainer.resume(out, args.steps)
-        else:
-            if args.dataset is None:
-                raise ConfigError("--dataset FILE is required (the expert demonstrations)")
-            if (out / "checkpoints" / "latest").exists():
-                raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-            trainer = GAILTrainer(config, out, GAILConfig(dataset=args.dataset))
-    except (DatasetError, ValueError) as err:
-        if isinstance(err, ConfigError):
-            raise
-        raise ConfigError(str(err)) from None
-    expert = trainer.train(progress=not args.quiet)
-    evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
-    print(json.dumps({"generator": str(expert), "evaluation_mean": evaluation["mean"]},
-                     indent=2))
-    return 0
+    with _owned_out(args.out, "train-gail") as out:
+        config = _expert_config(args, "train-gail")
+        try:
+            if args.resume:
+                if not (out / "gail.json").exists():
+                    raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
+                read_gail_config(out / "gail.json")
+                _check_resumable(out)
+                trainer = GAILTrainer.resume(out, args.steps)
+            else:
+                if args.dataset is None:
+                    raise ConfigError("--dataset FILE is required (the expert demonstrations)")
+                if (out / "checkpoints" / "latest").exists():
+                    raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+                trainer = GAILTrainer(config, out, GAILConfig(dataset=args.dataset))
+        except (DatasetError, ValueError) as err:
+            if isinstance(err, ConfigError):
+                raise
+            raise ConfigError(str(err)) from None
+        expert = trainer.train(progress=not args.quiet)
+        evaluation = json.loads((out / "evaluation.json").read_text(encoding="utf-8"))
+        print(json.dumps({"generator": str(expert), "evaluation_mean": evaluation["mean"]},
+                         indent=2))
+        return 0
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -388,64 +401,64 @@ def _algo_options() -> dict[str, str]:
 def _train_offline(args: argparse.Namespace) -> int:
     from rl.offline import LEARNER_SETTINGS, OfflineConfig, OfflineDataError, build
 
-    out = _out_folder(args.out, "train-offline")
-    if args.resume:
-        if not (out / "config.json").exists():
-            raise ConfigError(f"{out}: no run to resume (no config.json)")
-        config, where = _resumed_offline(out, args.steps)
-    else:
-        settings = given(args, (f for f in OfflineConfig.model_fields if f not in RUN_RECORD))
-        config = OfflineConfig(**settings)
-        for key, learners in _algo_options().items():
-            if key in settings and key not in LEARNER_SETTINGS[config.algo]:
-                raise ConfigError(f"--{key.replace('_', '-')} is a setting of {learners}, not "
-                                  f"of --algo {config.algo}")
-        if args.dataset is not None and args.eval_env is not None:
-            raise ConfigError("--eval-env is for --minari-dataset; a --dataset is evaluated in "
-                              "its scenario (--scenario to choose another)")
-        if args.minari_dataset is not None and args.scenario is not None:
-            raise ConfigError("--scenario is for --dataset; a --minari-dataset is evaluated in "
-                              "a Gymnasium environment (--eval-env)")
-        if args.minari_dataset is not None:
-            from rl.dataset import DatasetError, check_minari_id
+    with _owned_out(args.out, "train-offline") as out:
+        if args.resume:
+            if not (out / "config.json").exists():
+                raise ConfigError(f"{out}: no run to resume (no config.json)")
+            config, where = _resumed_offline(out, args.steps)
+        else:
+            settings = given(args, (f for f in OfflineConfig.model_fields if f not in RUN_RECORD))
+            config = OfflineConfig(**settings)
+            for key, learners in _algo_options().items():
+                if key in settings and key not in LEARNER_SETTINGS[config.algo]:
+                    raise ConfigError(f"--{key.replace('_', '-')} is a setting of {learners}, not "
+                                      f"of --algo {config.algo}")
+            if args.dataset is not None and args.eval_env is not None:
+                raise ConfigError("--eval-env is for --minari-dataset; a --dataset is evaluated in "
+                                  "its scenario (--scenario to choose another)")
+            if args.minari_dataset is not None and args.scenario is not None:
+                raise ConfigError("--scenario is for --dataset; a --minari-dataset is evaluated in "
+                                  "a Gymnasium environment (--eval-env)")
+            if args.minari_dataset is not None:
+                from rl.dataset import DatasetError, check_minari_id
 
-            try:
-                check_minari_id(args.minari_dataset, "--minari-dataset")
-            except DatasetError as err:
-                raise ConfigError(str(err)) from None
-        if (out / "checkpoint.pt").exists():
-            raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-        where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
-                 "eval_env": args.eval_env, "scenario": args.scenario}
-    try:
-        trainer = build(config, out, **where)
-    except OfflineDataError as err:
-        raise ConfigError(str(err)) from None
-    if args.resume:
+                try:
+                    check_minari_id(args.minari_dataset, "--minari-dataset")
+                except DatasetError as err:
+                    raise ConfigError(str(err)) from None
+            if (out / "checkpoint.pt").exists():
+                raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
+            where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
+                     "eval_env": args.eval_env, "scenario": args.scenario}
         try:
-            trainer.load_checkpoint()
-        except Exception as err:  # torch.load and load_state_dict raise many kinds
-            raise ConfigError(f"{trainer.checkpoint_path}: cannot restore it "
-                              f"({_first_line(err)})") from None
-    metrics = trainer.train(progress=not args.quiet)
-    print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
-                      "out": str(out)}, indent=2))
-    return 0
+            trainer = build(config, out, **where)
+        except OfflineDataError as err:
+            raise ConfigError(str(err)) from None
+        if args.resume:
+            try:
+                trainer.load_checkpoint()
+            except Exception as err:  # torch.load and load_state_dict raise many kinds
+                raise ConfigError(f"{trainer.checkpoint_path}: cannot restore it "
+                                  f"({_first_line(err)})") from None
+        metrics = trainer.train(progress=not args.quiet)
+        print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
+                          "out": str(out)}, indent=2))
+        return 0
 
 
 def _gym_expert(args: argparse.Namespace) -> int:
     from rl.dataset import DatasetError
     from rl.gym_expert import make_gym_expert
 
-    out = _out_folder(args.out, "gym-expert")
-    options = GymExpertOptions(**given(args, GymExpertOptions.model_fields))
-    try:  # checks the environment and the Minari id before any training
-        summary = make_gym_expert(args.env, options.steps, options.episodes, args.minari_id,
-                                  out, seed=options.seed, action_noise=options.action_noise)
-    except DatasetError as err:
-        raise ConfigError(str(err)) from None
-    print(json.dumps(summary, indent=2))
-    return 0
+    with _owned_out(args.out, "gym-expert") as out:
+        options = GymExpertOptions(**given(args, GymExpertOptions.model_fields))
+        try:  # checks the environment and the Minari id before any training
+            summary = make_gym_expert(args.env, options.steps, options.episodes, args.minari_id,
+                                      out, seed=options.seed, action_noise=options.action_noise)
+        except DatasetError as err:
+            raise ConfigError(str(err)) from None
+        print(json.dumps(summary, indent=2))
+        return 0
 
 
 # ------------------------------------------------------------------------------ the parser
@@ -514,14 +527,21 @@ def main(argv: list[str] | None = None) -> int:
                 "train-gail": _train_gail}
     try:
         args = _parser().parse_args(argv)
-        return commands[args.command](args)
+        with interruptible():
+            return commands[args.command](args)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except _Failed as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        resume = ("nothing was written" if args.command == "collect" else
+                  "its last checkpoint is kept; run it again with --resume to go on from there"
+                  if args.command != "gym-expert" else "run it again to start over")
+        print(interrupted_line(f"python -m rl {args.command}", resume), file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

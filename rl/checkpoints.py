@@ -75,6 +75,19 @@ def save(trainer: Trainer, folder: Path) -> Path:
     tmp = final.with_name(final.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
+    try:
+        _write_checkpoint(trainer, tmp)
+    except BaseException:  # a full disk, Ctrl-C: no half checkpoint is left behind
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(final, ignore_errors=True)
+    tmp.rename(final)  # the checkpoint appears whole, or not at all
+    write_text_atomic(folder / "latest", final.name)
+    _prune_buffers(folder, keep=final)
+    return final
+
+
+def _write_checkpoint(trainer: Trainer, tmp: Path) -> None:
     save_models(trainer.models, tmp)
     for j, model in enumerate(trainer.models):
         model.save_replay_buffer(tmp / f"agent{j}_buffer.pkl")
@@ -94,11 +107,6 @@ def save(trainer: Trainer, folder: Path) -> Path:
     }
     (tmp / "trainer.json").write_text(json.dumps(trainer_state), encoding="utf-8")
     trainer.save_extra(tmp)
-    shutil.rmtree(final, ignore_errors=True)
-    tmp.rename(final)  # the checkpoint appears whole, or not at all
-    write_text_atomic(folder / "latest", final.name)
-    _prune_buffers(folder, keep=final)
-    return final
 
 
 def _prune_buffers(folder: Path, keep: Path) -> None:

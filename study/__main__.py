@@ -1,3 +1,4 @@
 from study.cli import main
+from study.world.interrupts import exit_process
 
-raise SystemExit(main())
+exit_process(main())

@@ -8,12 +8,15 @@ written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
 from pathlib import Path
 
 from study.world.config import ConfigError, load_scenario, parse_override, scenario_to_toml
+from study.world.interrupts import INTERRUPTED, interrupted_line, interruptible
+from study.world.io import FolderInUse
 
 
 def _split(text: str | None) -> tuple[str, ...] | None:
@@ -112,19 +115,27 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from study.pipeline import check_study_name
+    from study.pipeline import check_separate_folders, check_study_name
     from study.report import write_report
     from study.results import ResultsError
+    from study.world.io import hold_folder
 
     try:
         check_study_name(args.name)
     except ValueError as err:
         raise ConfigError(f"--name {args.name!r}: {err}") from None
-    manifest = Path(args.runs) / args.name / "manifest.json"
-    try:
-        out_dir = write_report(manifest, Path(args.out) / args.name)
-    except (FileNotFoundError, ResultsError) as err:
-        raise ConfigError(str(err)) from None
+    check_separate_folders(Path(args.runs), Path(args.out), args.name)
+    study_dir = Path(args.runs) / args.name
+    manifest = study_dir / "manifest.json"
+    with contextlib.ExitStack() as owned:
+        if manifest.exists():  # not while a study changes its runs (nor writes this report)
+            # read-only runs need no lock: no study can change them either
+            with contextlib.suppress(PermissionError):
+                owned.enter_context(hold_folder(study_dir, "--runs"))
+        try:
+            out_dir = write_report(manifest, Path(args.out) / args.name)
+        except (FileNotFoundError, ResultsError) as err:
+            raise ConfigError(str(err)) from None
     print(f"wrote {out_dir / 'report.md'}")
     return 0
 
@@ -213,13 +224,19 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; the exit status (2: bad input, 1: the work failed, 130: Ctrl-C)."""
     warnings.showwarning = _one_line_warning  # e.g. an old spelling in a study TOML
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
-    except ConfigError as err:
+        with interruptible():
+            return args.handler(args)
+    except (ConfigError, FolderInUse) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(interrupted_line(f"python -m study {args.command}", "what finished is kept; run "
+                               "the same command again to go on from there"), file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ skipped; independent jobs still run, so one failure loses no finished or unrelat
 - ``serial``: one job at a time in this process (debugging, tests).
 - ``process`` (the default): a pool of worker processes started with ``spawn`` (no state forked
   from the parent), one job per worker at a time. A worker exits as soon as the study process
-  is gone, however it died (``_exit_with_parent``).
+  is gone, however it died (``_exit_with_parent``). Workers ignore Ctrl-C: the study stops
+  them (``ProcessBackend.stop``), each job cleaning up as it ends.
 - ``ray``: ``ray.remote`` tasks of one CPU each, on a local Ray instance or the cluster at
   ``--address``. Jobs read and write their folders under ``runs/``, so on a cluster that folder
   must be on storage every node sees. Ray is an optional extra: ``pip install -e .[ray]``.
@@ -18,7 +19,9 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.connection
 import os
+import signal
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -26,6 +29,7 @@ from contextlib import contextmanager
 from typing import Any, Protocol
 
 from study.world.config import ConfigError
+from study.world.interrupts import children_ignore_interrupts
 from study.world.progress import Progress
 
 EXECUTORS = ("serial", "process", "ray")
@@ -95,9 +99,44 @@ def _exit_with_parent() -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
+STOPPED_EXIT = 76  # a worker's exit status when the study stopped it (Ctrl-C)
+STOP_GRACE_S = 10.0  # how long a stopped worker may take to clean up before it is killed
+
+
+class JobStopped(KeyboardInterrupt):
+    """Raised in a worker's job when the study stops it: an interruption, not a failure, so
+    it unwinds like Ctrl-C (temporary files removed, no error.txt) and the job stays
+    unfinished, to run again next time."""
+
+
+_job_running = False  # in a worker: whether a job is running now (else SIGTERM just exits)
+
+
+def _stop_worker(signum: int, frame: object) -> None:
+    if _job_running:
+        raise JobStopped
+    os._exit(STOPPED_EXIT)
+
+
+def _run_in_worker(function: Callable[[Any], Any], job: Any) -> Any:
+    global _job_running
+    _job_running = True
+    try:
+        return function(job)
+    except JobStopped:
+        os._exit(STOPPED_EXIT)  # cleaned up; the study that stopped us reads no result
+    finally:
+        _job_running = False
+
+
 def _worker_init() -> None:
     # Before torch is imported in the worker: one thread per job, the cores go to the pool.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # Ctrl-C reaches the whole process group; only the study acts on it, and stops the
+    # workers with SIGTERM (ProcessBackend.stop). Ignored already from the worker's start
+    # (children_ignore_interrupts); said again here for a pool started otherwise.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_worker)
     _exit_with_parent()
 
 
@@ -105,9 +144,31 @@ class ProcessBackend:
     def __init__(self, workers: int) -> None:
         self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
                                         mp_context=multiprocessing.get_context("spawn"))
+        self._stopped = False
 
     def submit(self, function: Callable[[Any], Any], job: Any) -> Future:
-        return self.pool.submit(function, job)
+        with children_ignore_interrupts():  # the pool starts its workers as jobs come
+            return self.pool.submit(_run_in_worker, function, job)
+
+    def stop(self) -> None:
+        """End every job in flight now (Ctrl-C): each worker gets SIGTERM, its job unwinds
+        (its temporary files removed, no error.txt, unfinished) and the worker exits; one
+        still running after ``STOP_GRACE_S`` (inside a long C call) is killed."""
+        # ProcessPoolExecutor has no public handle on its processes.
+        workers = list((self.pool._processes or {}).values())
+        for worker in workers:
+            if worker.is_alive():
+                worker.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for worker in workers:
+            worker.join(max(deadline - time.monotonic(), 0.0))
+            if worker.is_alive():
+                worker.kill()
+                worker.join()
+        # Every worker is gone: the pool's own thread notices at once, closes its queues
+        # (their semaphores would otherwise be reported leaked at exit) and ends.
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self._stopped = True
 
     def wait_any(self, handles: Sequence[Future]) -> list[tuple[Future, str | None]]:
         finished, _ = wait(handles, return_when=FIRST_COMPLETED)
@@ -115,7 +176,8 @@ class ProcessBackend:
                 for f in finished]
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        if not self._stopped:
+            self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 class RayBackend:
@@ -151,9 +213,13 @@ class RayBackend:
                 results.append((ref, _one_line(cause)))
         return results
 
+    def stop(self) -> None:
+        self.close()  # a local Ray instance ends its tasks as it shuts down
+
     def close(self) -> None:
         if self._started_here:
             self.ray.shutdown()
+            self._started_here = False
 
 
 @contextmanager
@@ -174,6 +240,9 @@ def make_executor(name: str, workers: int | None = None,
         ProcessBackend(count) if name == "process" else RayBackend(workers, address))
     try:
         yield backend
+    except KeyboardInterrupt:
+        backend.stop()  # Ctrl-C: the jobs in flight end now, not when they finish
+        raise
     finally:
         backend.close()
 

@@ -48,7 +48,13 @@ from study.world.config import (
     to_toml,
     validation_error_line,
 )
-from study.world.io import csv_text, file_sha256, folder_checksums, write_text_atomic
+from study.world.io import (
+    csv_text,
+    file_sha256,
+    folder_checksums,
+    hold_folder,
+    write_text_atomic,
+)
 from study.world.metrics import METRIC_NAMES
 from study.world.registry import StageContext, get_method, get_stage, method_names, stages_for
 
@@ -392,6 +398,8 @@ def run_job(job: Job) -> float:
             evaluate_method(job.context)
         else:
             get_stage(job.stage).run(job.context)
+    except KeyboardInterrupt:
+        raise  # stopped, not failed (Ctrl-C): no error.txt, the job stays unfinished
     except BaseException:
         write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
         raise
@@ -447,6 +455,16 @@ def _verified(jobs: Sequence[Job]) -> list[str]:
     return notes
 
 
+def check_separate_folders(runs_root: Path, reports_root: Path, name: str) -> None:
+    """``ConfigError`` if the study's report folder and its runs folder are one folder, or
+    one lies inside the other: the report would be written over the jobs it is read from."""
+    runs, report = (Path(runs_root) / name).resolve(), (Path(reports_root) / name).resolve()
+    if runs == report or runs in report.parents or report in runs.parents:
+        raise ConfigError(f"--runs {runs_root} and --out {reports_root}: the study's runs "
+                          f"({runs}) and its report ({report}) would share a folder; give "
+                          "them different folders")
+
+
 class StudyError(RuntimeError):
     """A job failed; the finished jobs are kept and the message names the failed stage."""
 
@@ -491,14 +509,20 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
               reports_root: Path = Path("reports"), executor: str = "process",
               workers: int | None = None, address: str | None = None,
               progress: bool = True) -> Path:
-    """Run every unfinished job of the study, then write ``reports_root/<name>/``."""
+    """Run every unfinished job of the study, then write ``reports_root/<name>/``.
+
+    The study's folder ``runs_root/<name>/`` is owned by this process throughout
+    (``hold_folder``): a second study of the same name and runs folder is refused with
+    ``FolderInUse`` naming this one, so that no job ever runs twice at once."""
     from study.executors import make_executor, run_graph
     from study.report import write_report
 
     jobs = build_jobs(config, runs_root)
+    check_separate_folders(runs_root, reports_root, config.name)
     # The executor first: a bad --executor, --workers or --address fails before anything is
     # written.
-    with make_executor(executor, workers=workers, address=address) as backend:
+    with make_executor(executor, workers=workers, address=address) as backend, \
+            hold_folder(Path(runs_root) / config.name, "--runs"):
         for note in _verified(jobs):
             print(note, file=sys.stderr)
         manifest = write_manifest(config, jobs, runs_root)

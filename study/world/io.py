@@ -1,13 +1,17 @@
-"""Atomic file writes: a reader never sees a half-written file, a failure leaves no debris."""
+"""Atomic file writes: a reader never sees a half-written file, a failure leaves no debris.
+And folder locks: one process at a time owns a folder it writes in (``hold_folder``)."""
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import fcntl
 import hashlib
 import io
 import os
+import socket
 import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -97,3 +101,65 @@ def check_output_folder(path: Path, what: str) -> Path:
     os.close(fd)
     os.unlink(probe)
     return path
+
+
+# ------------------------------------------------------------------------------ folder locks
+
+LOCK_FILE = ".lock"  # hidden: the checks that a folder is empty or finished skip it
+
+
+class FolderInUse(ValueError):
+    """Another process owns the folder (``hold_folder``); the message names it in one line."""
+
+
+def _remove_if_empty(folders: Sequence[Path]) -> None:
+    for folder in folders:  # deepest first
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (or gone): someone wrote there, keep it
+            return
+
+
+@contextlib.contextmanager
+def hold_folder(folder: Path, what: str) -> Iterator[Path]:
+    """Own ``folder`` for the block, one process at a time; another owner makes it raise
+    ``FolderInUse`` naming that process (pid, host, since when) and ``what`` (the option).
+
+    The lock is ``flock`` on ``folder/.lock``: the kernel releases it when its process ends,
+    however it ends (Ctrl-C, SIGKILL, the OOM killer), so a lock left by a dead process is
+    free and simply taken over; its file's text (the holder's pid) is never trusted. The file
+    is removed on release, and so is every folder the lock had to create that is still empty:
+    a command refused by its checks after taking the lock leaves nothing behind.
+    """
+    folder = Path(folder)
+    created = [p for p in (folder, *folder.parents) if not p.exists()]
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            _remove_if_empty(created)
+            raise FolderInUse(f"{what} {folder}: in use by {holder}; wait for it to finish or "
+                              "stop it") from None
+        # The previous owner removes the file as it lets go: if it did so between our open and
+        # our lock, we hold a file nobody else sees. Then open the new one.
+        try:
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        with contextlib.suppress(OSError):  # only the message needs it (a full disk: no name)
+            os.ftruncate(fd, 0)
+            since = time.strftime("%Y-%m-%d %H:%M:%S")
+            os.write(fd, f"pid {os.getpid()} on {socket.gethostname()} since {since}".encode())
+        yield folder
+    finally:
+        path.unlink(missing_ok=True)  # while still held: a newcomer opens a fresh file
+        os.close(fd)
+        _remove_if_empty(created)

@@ -54,6 +54,13 @@ CASES = [
     (["run", "--method", "random", "--episodes", "1", "--out", "{FILE}/below"], "is a file"),
     (["study", "--preset", "smoke", "--runs", "{FILE}", "--out", "{TMP}/reports"], "is a file"),
     (["study", "--preset", "smoke", "--runs", "{TMP}/runs", "--out", "{FILE}"], "is a file"),
+    # the report written over the runs it is read from (issue 25)
+    (["study", "--preset", "smoke", "--runs", "{TMP}/x", "--out", "{TMP}/x"],
+     "would share a folder"),
+    (["study", "--preset", "smoke", "--runs", "{TMP}/x", "--out", "{TMP}/x/smoke"],
+     "would share a folder"),
+    (["report", "--name", "smoke", "--runs", "{TMP}/x", "--out", "{TMP}/x"],
+     "would share a folder"),
     # numbers out of range
     (["run", "--method", "random", "--seed", "-1"], "--seed"),
     (["run", "--method", "random", "--episodes", "0"], "--episodes"),
