@@ -196,7 +196,16 @@ TRAINER_STATE_KEYS = ("steps_done", "episodes_done", "curve", "seed_stream", "wa
                       "numpy_global", "python_random")
 
 
-def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = ()) -> None:
+def _check_steps(steps: int | None, done: int, where: Path) -> None:
+    """``--steps`` of a resumed run: not below the steps it has done (its config.json would
+    then say fewer steps than its checkpoint and its expert hold)."""
+    if steps is not None and steps < done:
+        raise ConfigError(f"--steps {steps} is below the {done} steps {where} has done "
+                          f"already; give --steps {done} or more (or leave it out)")
+
+
+def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = (),
+                      steps: int | None = None) -> None:
     """The checkpoint ``MAISACTrainer.resume`` would load, checked before it is built (its
     constructor starts the TensorBoard logs): every file there, whole, and of this run's size.
     No ``checkpoints/latest``: killed before its first checkpoint, the run starts again."""
@@ -229,6 +238,7 @@ def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = 
     if not isinstance(done, int) or isinstance(done, bool) or done < 0:
         raise ConfigError(f"{folder / 'trainer.json'}: steps_done must be an integer >= 0, "
                           f"got {done!r}")
+    _check_steps(steps, done, out)
     expected = (config.n_worlds, scenario.n_auvs, NodeRepairCore(scenario, 1).layout.size)
     with np.load(folder / "worlds.npz") as worlds:
         found = worlds["observations"].shape if "observations" in worlds.files else None
@@ -237,14 +247,14 @@ def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = 
                           f"config.json says {expected} (worlds, AUVs, observation size)")
 
 
-def _check_resumable(out: Path) -> None:
+def _check_resumable(out: Path, steps: int | None) -> None:
     """A MAISAC or GAIL run's config.json and last checkpoint, checked before it resumes."""
     from rl.config import load_expert_config
 
     path = out / "config.json"
     config = load_expert_config(str(path), **read_json_object(path, "the run's config.json"))
     is_gail = (out / "gail.json").exists()
-    _check_checkpoint(out, config, ("discriminator.pt",) if is_gail else ())
+    _check_checkpoint(out, config, ("discriminator.pt",) if is_gail else (), steps)
 
 
 RECORDED_SOURCE_KEYS = ("dataset", "minari_dataset", "eval_env", "scenario", "scenario_config",
@@ -304,7 +314,7 @@ def _train_expert(args: argparse.Namespace) -> int:
         if args.resume:  # the run's own config, with --steps if given
             if not (out / "config.json").exists():
                 raise ConfigError(f"{out}: no run to resume (no config.json)")
-            _check_resumable(out)
+            _check_resumable(out, args.steps)
             expert = MAISACTrainer.resume(out, args.steps).train(progress=not args.quiet)
         else:
             if (out / "checkpoints" / "latest").exists():
@@ -327,7 +337,7 @@ def _train_gail(args: argparse.Namespace) -> int:
                 if not (out / "gail.json").exists():
                     raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
                 read_gail_config(out / "gail.json")
-                _check_resumable(out)
+                _check_resumable(out, args.steps)
                 trainer = GAILTrainer.resume(out, args.steps)
             else:
                 if args.dataset is None:
@@ -440,6 +450,7 @@ def _train_offline(args: argparse.Namespace) -> int:
             except Exception as err:  # torch.load and load_state_dict raise many kinds
                 raise ConfigError(f"{trainer.checkpoint_path}: cannot restore it "
                                   f"({_first_line(err)})") from None
+            _check_steps(args.steps, trainer.step_done, out)
         metrics = trainer.train(progress=not args.quiet)
         print(json.dumps({"final_return": metrics["final_return"], "final": metrics["final"],
                           "out": str(out)}, indent=2))
@@ -534,6 +545,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except _Failed as err:
         print(f"error: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:  # a full disk while training: the checkpoints written are whole
+        from study.world.io import os_error_line
+
+        print(f"error: {os_error_line(err)}; run it again (with --resume for a training run) "
+              "once there is room", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         resume = ("nothing was written" if args.command == "collect" else

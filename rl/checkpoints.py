@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -25,7 +24,7 @@ import torch
 from rl import sb3_adapter
 from rl.expert import save_models
 from study.world.core import NodeRepairCore, WorldArrays
-from study.world.io import write_text_atomic
+from study.world.io import atomic_folder, write_text_atomic
 
 
 class Trainer(Protocol):
@@ -72,16 +71,8 @@ def save(trainer: Trainer, folder: Path) -> Path:
     """A checkpoint of ``trainer`` at its current step under ``folder``; it becomes the latest,
     and the older ones lose their replay buffers."""
     final = folder / step_name(trainer.steps_done)
-    tmp = final.with_name(final.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_folder(final) as tmp:  # whole or absent, even on a full disk or Ctrl-C
         _write_checkpoint(trainer, tmp)
-    except BaseException:  # a full disk, Ctrl-C: no half checkpoint is left behind
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    shutil.rmtree(final, ignore_errors=True)
-    tmp.rename(final)  # the checkpoint appears whole, or not at all
     write_text_atomic(folder / "latest", final.name)
     _prune_buffers(folder, keep=final)
     return final

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ from rl.config import ExpertConfig
 from study.world import seeding
 from study.world.config import ScenarioConfig
 from study.world.evaluate import evaluate, mean_metrics
-from study.world.io import write_text_atomic
+from study.world.io import atomic_folder, write_text_atomic
 from study.world.seeding import episode_seeds
 
 
@@ -89,18 +88,16 @@ def export_expert(out_dir: Path, models: list, config: ExpertConfig, scenario: S
     """Save ``models`` as the expert of the run in ``out_dir`` and evaluate them
     deterministically; the folder appears whole (written aside, then renamed)."""
     expert_dir = out_dir / "expert"
-    tmp = expert_dir.with_name("expert.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    paths = save_models(models, tmp)
-    seeds = episode_seeds(config.seed + seeding.EXPERT_EVALUATION_OFFSET, config.eval_episodes)
-    episodes = evaluate(scenario, ExpertPolicy(models), seeds)
-    evaluation = {"episode_seeds": seeds, "episodes": episodes, "mean": mean_metrics(episodes)}
-    info = {"sha256": weights_sha256(models), "files_sha256": file_sha256(paths),
-            "steps": steps, "scenario": config.scenario, "overrides": config.overrides,
-            "n_auvs": scenario.n_auvs, "evaluation_mean": evaluation["mean"]}
-    (tmp / "expert.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
-    shutil.rmtree(expert_dir, ignore_errors=True)
-    tmp.rename(expert_dir)
+    with atomic_folder(expert_dir) as tmp:
+        paths = save_models(models, tmp)
+        seeds = episode_seeds(config.seed + seeding.EXPERT_EVALUATION_OFFSET,
+                              config.eval_episodes)
+        episodes = evaluate(scenario, ExpertPolicy(models), seeds)
+        evaluation = {"episode_seeds": seeds, "episodes": episodes,
+                      "mean": mean_metrics(episodes)}
+        info = {"sha256": weights_sha256(models), "files_sha256": file_sha256(paths),
+                "steps": steps, "scenario": config.scenario, "overrides": config.overrides,
+                "n_auvs": scenario.n_auvs, "evaluation_mean": evaluation["mean"]}
+        (tmp / "expert.json").write_text(json.dumps(info, indent=2), encoding="utf-8")
     write_text_atomic(out_dir / "evaluation.json", json.dumps(evaluation, indent=2))
     return expert_dir

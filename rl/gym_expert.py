@@ -23,7 +23,7 @@ import numpy as np
 
 from study.world import seeding
 from study.world.config import ConfigError
-from study.world.io import write_text_atomic
+from study.world.io import atomic_file, write_text_atomic
 
 if TYPE_CHECKING:
     import gymnasium
@@ -126,7 +126,8 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
             ref_min_score=random_return, ref_max_score=expert_return,
             data_format="arrow")
     out_dir.mkdir(parents=True, exist_ok=True)
-    model.save(out_dir / "expert.zip")
+    with atomic_file(out_dir / "expert.zip", "wb") as handle:
+        model.save(handle)
     summary = {"env": env_id, "dataset_id": dataset_id, "expert_steps": steps,
                "episodes": episodes, "action_noise": action_noise,
                "expert_return": expert_return,

@@ -386,8 +386,10 @@ class OfflineTrainer:
         metrics = {"final_return": final["return"], "final": final,
                    "final_gradient_step": self.step_done, "eval_episodes": config.eval_episodes,
                    "curve": self.curve, "config": config.model_dump()}
+        with atomic_file(self.out_dir / "learner.pt", "wb") as handle:
+            torch.save(self.learner.state_dict(), handle)
+        # Last: metrics.json is what makes the run look finished.
         write_text_atomic(self.out_dir / "metrics.json", json.dumps(metrics, indent=2))
-        torch.save(self.learner.state_dict(), self.out_dir / "learner.pt")
         return metrics
 
     def _write_curve(self) -> None:

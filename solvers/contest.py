@@ -38,6 +38,22 @@ def _plan_bound_episodes(config: ScenarioConfig, seed: int,
     return bound_episodes(config, episode_seeds)
 
 
+# The bound's LP has one variable per AUV and arc between damaged nodes: HiGHS took ~30 s for
+# 40,000 of them (4 AUVs, 100 damaged nodes) and minutes and gigabytes for the largest world
+# the scenario allows (10 AUVs, 200 damaged nodes). The presets need ~500.
+MAX_BOUND_ARCS = 20_000
+
+
+def _check_bound_size(config: ScenarioConfig) -> None:
+    damaged = config.n_damaged_at_reset
+    arcs = config.n_auvs * (damaged * damaged + damaged + 1)
+    if arcs > MAX_BOUND_ARCS:
+        raise ValueError(f"method 'bound': scenario '{config.name}' gives an LP of {arcs} arcs "
+                         f"({config.n_auvs} AUVs x {damaged} damaged nodes), more than the "
+                         f"{MAX_BOUND_ARCS} it solves in reasonable time; leave 'bound' out or "
+                         "use fewer AUVs or damaged nodes")
+
+
 def _allocator(method: str) -> Allocator:
     def allocate(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
         from solvers.assignment import allocate_with
@@ -55,6 +71,6 @@ register_method(MethodSpec(
     "bound", "bound", None,
     "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "
     "the scenario's speed range (docs/model.md)",
-    run_episodes=_plan_bound_episodes))
+    run_episodes=_plan_bound_episodes, check_scenario=_check_bound_size))
 for _method in ALLOCATOR_METHODS:
     register_allocator(_method, _allocator(_method))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from study.world.config import ConfigError, load_scenario, parse_override, scenario_to_toml
 from study.world.interrupts import INTERRUPTED, interrupted_line, interruptible
-from study.world.io import FolderInUse
+from study.world.io import FolderInUse, os_error_line
 
 
 def _split(text: str | None) -> tuple[str, ...] | None:
@@ -50,6 +50,7 @@ def _scenario(args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from study.pipeline import MAX_EPISODES
     from study.world.evaluate import evaluate, mean_metrics
     from study.world.io import write_text_atomic
     from study.world.registry import get_method
@@ -62,8 +63,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         method = get_method(args.method)
     except KeyError as err:
         raise ConfigError(str(err.args[0])) from None
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        method.check(config)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes must be an integer from 1 to {MAX_EPISODES}, got "
+                          f"{args.episodes}")
     if not 0 <= args.seed < 2**31:
         raise ConfigError(f"--seed must be an integer in 0..2^31-1, got {args.seed}")
     seeds = episode_seeds(args.seed, args.episodes)
@@ -233,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, FolderInUse) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # a full disk, a folder made read-only while it ran
+        print(f"error: {os_error_line(err)}; finished work is kept, run the same command "
+              "again once there is room", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(interrupted_line(f"python -m study {args.command}", "what finished is kept; run "
                                "the same command again to go on from there"), file=sys.stderr)

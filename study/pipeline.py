@@ -20,6 +20,7 @@ jobs wrote; it never re-runs anything.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
@@ -64,6 +65,7 @@ EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 
 
 MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
+MAX_EPISODES = 100_000  # evaluation episodes per seed: every episode's row is held in memory
 
 
 def check_study_name(value: str) -> str:
@@ -85,7 +87,7 @@ class StudyConfig(StrictModel):
          "random", "bound"), min_length=1)
     seeds: tuple[Annotated[int, Field(ge=0, le=2**31 - 1)], ...] = Field((0, 1, 2),
                                                                           min_length=1)
-    episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
+    episodes: int = Field(10, ge=1, le=MAX_EPISODES, description="evaluation episodes per seed")
     recorded_episodes: int = Field(
         1, ge=0, le=100, description="episodes of the first seed traced and recorded to Rerun "
         "per method × scenario")
@@ -165,6 +167,12 @@ class StudyConfig(StrictModel):
     def check(self) -> dict[str, ScenarioConfig]:
         """Everything that can fail before work starts: scenarios and stage settings."""
         scenarios = self.resolved_scenarios()
+        for method in self.methods:
+            for scenario in scenarios.values():
+                try:
+                    get_method(method).check(scenario)
+                except ValueError as err:
+                    raise ConfigError(str(err)) from None
         from study.world.rewards import get_designed_reward
 
         try:
@@ -401,7 +409,9 @@ def run_job(job: Job) -> float:
     except KeyboardInterrupt:
         raise  # stopped, not failed (Ctrl-C): no error.txt, the job stays unfinished
     except BaseException:
-        write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
+        # On a full disk the report may not fit either: the failure itself still counts.
+        with contextlib.suppress(OSError):
+            write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
         raise
     wall = time.perf_counter() - start
     (job.out_dir / "error.txt").unlink(missing_ok=True)
@@ -448,10 +458,16 @@ def _verified(jobs: Sequence[Job]) -> list[str]:
     for job in jobs:
         if not job.done:
             continue
-        reason = changed_output(job.out_dir)
-        if reason is not None:
-            shutil.rmtree(job.out_dir)
-            notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+        try:
+            reason = changed_output(job.out_dir)
+            if reason is not None:
+                shutil.rmtree(job.out_dir)
+                notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+        except OSError as err:  # a read-only folder: the study cannot redo the job
+            raise ConfigError(f"{job.label}: its outputs in {job.out_dir} changed since it "
+                              f"finished, and they cannot be cleared to run it again "
+                              f"({err.strerror or err}); make the folder writable or remove "
+                              "it") from None
     return notes
 
 
@@ -533,7 +549,8 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
             first_key, message = next(iter(failures.items()))
             first = next(j for j in jobs if j.key == first_key)
             more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+            details = first.out_dir / "error.txt"
             raise StudyError(f"stage '{first.label}' failed: {message}{more}; finished stages "
-                             f"are kept in {Path(runs_root) / config.name}, details in "
-                             f"{first.out_dir / 'error.txt'}")
+                             f"are kept in {Path(runs_root) / config.name}"
+                             + (f", details in {details}" if details.exists() else ""))
     return write_report(manifest, Path(reports_root) / config.name)

@@ -36,7 +36,7 @@ from study.results import (
     write_frame,
 )
 from study.world.config import load_scenario
-from study.world.io import csv_text, write_text_atomic
+from study.world.io import copy_file_atomic, csv_text, write_text_atomic
 from study.world.metrics import METRIC_NAMES
 
 RESULT_COLUMNS = PER_SEED_COLUMNS
@@ -370,7 +370,7 @@ def _copy_recordings(runs: StudyRuns, out_dir: Path) -> list[str]:
         for rrd in sorted(folder.glob("episode*.rrd")):
             name = f"{slug(method)}_{scenario}_{rrd.stem}.rrd"
             target.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(rrd, target / name)
+            copy_file_atomic(rrd, target / name)
             copied.append(f"recordings/{name}")
     return copied
 
@@ -444,7 +444,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
                                                          EPISODE_FRAME_COLUMNS))
     write_frame(per_seed, out_dir / "results.parquet")
     write_frame(episodes, out_dir / "episodes.parquet")
-    shutil.copyfile(runs.study_dir / "study.toml", out_dir / "study.toml")
+    copy_file_atomic(runs.study_dir / "study.toml", out_dir / "study.toml")
     for name, text in runs.scenario_toml.items():
         write_text_atomic(out_dir / "scenarios" / f"{name}.toml", text)
 

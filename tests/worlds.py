@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from study.world.config import ScenarioConfig, load_scenario
@@ -39,3 +41,24 @@ def placed_core(
 def action_for(config: ScenarioConfig, speed: float, heading_rad: float) -> np.ndarray:
     """The action (a0, a1) that commands a ground speed and heading, in the config's mode."""
     return core_action_for(config, speed, np.array([np.cos(heading_rad), np.sin(heading_rad)]))
+
+
+def synthetic_dataset(path: Path) -> Path:
+    """A small dataset of valid shapes and values, no expert needed."""
+    from rl.dataset import Dataset, save_dataset
+    from rl.dataset.schema import FORMAT, empty_episodes
+    from study.world.core import ObservationLayout
+
+    episodes, steps, agents = 3, 20, 2
+    rng = np.random.default_rng(0)
+    arrays = empty_episodes(episodes, steps, agents, ObservationLayout(agents).size, True)
+    for key in ("observations", "actions"):
+        arrays[key][...] = rng.uniform(-1, 1, arrays[key].shape)
+    arrays["rewards"][...] = rng.normal(size=arrays["rewards"].shape)
+    arrays["lengths"][...] = steps
+    arrays["truncations"][:, -1] = True
+    save_dataset(Dataset(arrays, {"format": FORMAT, "mixture": "expert", "n_agents": agents,
+                                  "scenario_name": "calm",
+                                  "scenario_overrides": {"n_nodes": 4, "max_steps": steps}}),
+                 path)
+    return path

@@ -129,7 +129,8 @@ class VortexConfig(StrictModel):
     x_m: float = Field(ge=-1e5, le=1e5)
     y_m: float = Field(ge=-1e5, le=1e5)
     circulation_m2ps: float = Field(ge=-1e5, le=1e5, description="Γ, positive anticlockwise")
-    core_radius_m: float = Field(gt=0, le=1e5, description="ϱ")
+    # 1 mm at least: the field divides by ϱ², which underflows to 0 below about 1e-154 m.
+    core_radius_m: float = Field(ge=1e-3, le=1e5, description="ϱ")
 
 
 class CurrentConfig(StrictModel):

@@ -9,6 +9,7 @@ import fcntl
 import hashlib
 import io
 import os
+import shutil
 import socket
 import tempfile
 import time
@@ -44,6 +45,36 @@ def atomic_file(path: Path, mode: str = "w") -> Iterator[IO]:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@contextlib.contextmanager
+def atomic_folder(path: Path) -> Iterator[Path]:
+    """A temporary folder beside ``path`` (``NAME.tmp``) to fill in the block; it replaces
+    ``path`` when the block ends without error and is removed when it fails (a full disk,
+    Ctrl-C): the folder appears whole, or not at all."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)  # left by a process killed while writing it
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(path, ignore_errors=True)
+    tmp.rename(path)
+
+
+def copy_file_atomic(source: Path, target: Path) -> None:
+    """Copy ``source`` to ``target`` through a temporary file (``atomic_file``)."""
+    with Path(source).open("rb") as src, atomic_file(target, "wb") as dst:
+        shutil.copyfileobj(src, dst, 1 << 20)
+
+
+def os_error_line(err: OSError) -> str:
+    """An OSError in one line: what failed where ('d/f.csv: No space left on device')."""
+    what = err.strerror or str(err)
+    return f"{err.filename}: {what}" if err.filename else what
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -52,6 +52,14 @@ class MethodSpec:
     run_episodes: EpisodeRunner | None = None
     needs: tuple[str, ...] = ()  # stages whose outputs load_policy reads
     load_policy: PolicyLoader | None = None
+    # Raises ValueError (one line) for a scenario the method cannot run in, e.g. one too large
+    # for it; called when a study or a run is checked, before any work starts.
+    check_scenario: Callable[[ScenarioConfig], None] | None = None
+
+    def check(self, config: ScenarioConfig) -> None:
+        """``ValueError`` with one line if this method cannot run in ``config``."""
+        if self.check_scenario is not None:
+            self.check_scenario(config)
 
     def policy(self, config: ScenarioConfig, seed: int,
                inputs: Mapping[str, Path] | None = None) -> Policy:

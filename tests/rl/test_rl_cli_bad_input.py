@@ -391,6 +391,13 @@ CASES: list[tuple[list[str], str] | tuple[list[str], str, Damage]] = [
     (["train-offline", "--resume", "--out", "{TMP}/none"], "no run to resume"),
     (["train-offline", "--resume", "--out", "{EXPERT}"], "holds a train-expert run"),
     (["train-offline", "--resume", "--steps", "0", "--out", "{OFFLINE}"], "--steps must be"),
+    # --steps below the steps done: config.json would disagree with the checkpoint (issue 25)
+    (["train-offline", "--resume", "--steps", "3", "--out", "{OFFLINE}"],
+     "--steps 3 is below the 4 steps"),
+    (["train-expert", "--resume", "--steps", "100", "--out", "{EXPERT}"],
+     "--steps 100 is below the 320 steps"),
+    (["train-gail", "--resume", "--steps", "100", "--out", "{GAIL}"],
+     "--steps 100 is below the 160 steps"),
     (["train-offline", "--resume", "--out", "{OFFLINE}"], "not valid JSON",
      truncate("offline/config.json")),
     (["train-offline", "--resume", "--out", "{OFFLINE}"], "holds a JSON str",

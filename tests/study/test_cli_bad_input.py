@@ -37,8 +37,12 @@ def _inputs(tmp: Path) -> dict[str, str]:
     bad_reward_study.write_text(f'name = "x"\nmethods = ["random"]\nreward = "{unchecked}"\n')
     ladder = tmp / "ladder.toml"
     ladder.write_text('name = "x"\nmethods = ["BC"]\nmixtures = ["expert", "golden"]\n')
+    big_bound = tmp / "big-bound.toml"
+    big_bound.write_text('name = "x"\nmethods = ["bound"]\n\n[overrides]\nn_auvs = 10\n'
+                         'n_nodes = 500\n')
     return {"FOLDER": str(folder), "BINARY": str(binary), "FILE": str(plain), "LOG": str(log),
-            "BADREWARD": str(bad_reward_study), "LADDER": str(ladder)}
+            "BADREWARD": str(bad_reward_study), "LADDER": str(ladder),
+            "BIGBOUND": str(big_bound)}
 
 
 OUT = ["--runs", "{TMP}/runs", "--out", "{TMP}/reports"]
@@ -69,6 +73,14 @@ CASES = [
     (["study", "--preset", "smoke", "--episodes", "0", *OUT], "episodes"),
     (["run", "--set", "current.background_mps=[nan, 0]"], "background_mps"),
     (["run", "--set", "current.background_mps=[inf, 0]"], "background_mps"),
+    # issue 25: a vortex core that divides by zero, episodes without end, a bound without end
+    (["run", "--set", "current.vortices=[{x_m=0, y_m=0, circulation_m2ps=1, "
+      "core_radius_m=1e-200}]"], "core_radius_m"),
+    (["run", "--method", "random", "--episodes", "1000000000"],
+     "--episodes must be an integer from 1 to 100000"),
+    (["run", "--method", "bound", "--set", "n_auvs=10", "--set", "n_nodes=500"],
+     "method 'bound': scenario 'calm' gives an LP of 402010 arcs"),
+    (["study", "--config", "{BIGBOUND}", *OUT], "method 'bound': scenario 'calm' gives an LP"),
     # names that become paths
     (["study", "--preset", "smoke", "--name", "n" * 300, *OUT], "more than 100"),
     (["study", "--preset", "smoke", "--name", "../escape", *OUT], "names a folder"),
@@ -103,3 +115,29 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv,
     assert expected in lines[0], lines[0]
     assert "Traceback" not in err
     assert {p for p in tmp_path.rglob("*")} == before  # nothing written
+
+
+def test_a_read_only_job_folder_with_a_changed_output_is_one_line(tmp_path, capsys,
+                                                                   monkeypatch):
+    """Issue 25: a finished job's output changed, and its folder cannot be cleared (read-only;
+    simulated, since root may write anywhere): one line naming the job, exit 2, no traceback."""
+    import shutil
+
+    args = ["study", "--preset", "smoke", "--name", "tiny", "--methods", "random",
+            "--scenarios", "calm", "--seeds", "0", "--executor", "serial", "--quiet",
+            "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "reports")]
+    assert main(args) == 0
+    (episodes,) = (tmp_path / "runs" / "tiny" / "evaluate").glob("*/episodes.csv")
+    episodes.write_text("altered\n")
+
+    def read_only(path, *a, **k):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr(shutil, "rmtree", read_only)
+    capsys.readouterr()
+    status = main(args)
+    err = capsys.readouterr().err
+    assert status == 2 and err.count("\n") == 1, err
+    assert err.startswith("error: evaluate random / calm / seed 0: its outputs in "), err
+    assert "cannot be cleared to run it again (Permission denied)" in err
+    assert episodes.read_text() == "altered\n"

@@ -12,8 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
+
+from tests.worlds import synthetic_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -107,29 +108,9 @@ def test_ctrl_c_ends_a_study_at_once_and_the_rerun_gives_the_same_results(tmp_pa
     assert _half_written(tmp_path / "stopped") == []
 
 
-def _synthetic_dataset(path: Path) -> None:
-    """A small dataset of valid shapes and values, no expert needed."""
-    from rl.dataset import Dataset, save_dataset
-    from rl.dataset.schema import FORMAT, empty_episodes
-    from study.world.core import ObservationLayout
-
-    episodes, steps, agents = 3, 20, 2
-    rng = np.random.default_rng(0)
-    arrays = empty_episodes(episodes, steps, agents, ObservationLayout(agents).size, True)
-    for key in ("observations", "actions"):
-        arrays[key][...] = rng.uniform(-1, 1, arrays[key].shape)
-    arrays["rewards"][...] = rng.normal(size=arrays["rewards"].shape)
-    arrays["lengths"][...] = steps
-    arrays["truncations"][:, -1] = True
-    save_dataset(Dataset(arrays, {"format": FORMAT, "mixture": "expert", "n_agents": agents,
-                                  "scenario_name": "calm",
-                                  "scenario_overrides": {"n_nodes": 4, "max_steps": steps}}),
-                 path)
-
-
 def test_ctrl_c_ends_a_training_command_and_resume_gives_the_same_results(tmp_path):
     data = tmp_path / "data.npz"
-    _synthetic_dataset(data)
+    synthetic_dataset(data)
 
     def args(out: str) -> list[str]:
         return ["train-offline", "--algo", "bc", "--dataset", str(data), "--steps", "400",
