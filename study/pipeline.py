@@ -535,10 +535,11 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
 
     jobs = build_jobs(config, runs_root)
     check_separate_folders(runs_root, reports_root, config.name)
-    # The executor first: a bad --executor, --workers or --address fails before anything is
-    # written.
-    with make_executor(executor, workers=workers, address=address) as backend, \
-            hold_folder(Path(runs_root) / config.name, "--runs"):
+    # The lock outside the executor: it is let go only once every worker has stopped. (A bad
+    # --executor, --workers or --address still leaves nothing: the lock removes the folder
+    # it made, empty.)
+    with hold_folder(Path(runs_root) / config.name, "--runs"), \
+            make_executor(executor, workers=workers, address=address) as backend:
         for note in _verified(jobs):
             print(note, file=sys.stderr)
         manifest = write_manifest(config, jobs, runs_root)
