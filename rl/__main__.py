@@ -17,6 +17,10 @@ anything is written: every option, input and output location is checked first.
 the Minari datasets are written, then the ``.npz``; if either fails, whatever of them was
 written is removed (an existing ``--out`` dataset is replaced only by a whole new one) and the
 command prints one ``error:`` line and exits with status 1.
+
+A training command owns its ``--out`` while it runs (a second one there is refused, status 2,
+naming the first); a full disk prints one ``error:`` line (status 1); Ctrl-C prints one
+``interrupted:`` line (status 130) and ``--resume`` goes on from the last checkpoint.
 """
 
 from __future__ import annotations

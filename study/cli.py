@@ -2,7 +2,8 @@
 
 Every bad input (a config value, an unknown key, a missing file, an unknown method) prints
 one line ``error: ...`` naming what is wrong and exits with status 2, before anything is
-written.
+written. A full disk is one ``error:`` line with status 1, Ctrl-C one ``interrupted:`` line
+with status 130 (``study.world.interrupts``).
 """
 
 from __future__ import annotations
