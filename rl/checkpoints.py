@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -25,7 +24,7 @@ import torch
 from rl import sb3_adapter
 from rl.expert import save_models
 from study.world.core import NodeRepairCore, WorldArrays
-from study.world.io import write_text_atomic
+from study.world.io import atomic_folder, write_text_atomic
 
 
 class Trainer(Protocol):
@@ -72,9 +71,14 @@ def save(trainer: Trainer, folder: Path) -> Path:
     """A checkpoint of ``trainer`` at its current step under ``folder``; it becomes the latest,
     and the older ones lose their replay buffers."""
     final = folder / step_name(trainer.steps_done)
-    tmp = final.with_name(final.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    with atomic_folder(final) as tmp:  # whole or absent, even on a full disk or Ctrl-C
+        _write_checkpoint(trainer, tmp)
+    write_text_atomic(folder / "latest", final.name)
+    _prune_buffers(folder, keep=final)
+    return final
+
+
+def _write_checkpoint(trainer: Trainer, tmp: Path) -> None:
     save_models(trainer.models, tmp)
     for j, model in enumerate(trainer.models):
         model.save_replay_buffer(tmp / f"agent{j}_buffer.pkl")
@@ -94,11 +98,6 @@ def save(trainer: Trainer, folder: Path) -> Path:
     }
     (tmp / "trainer.json").write_text(json.dumps(trainer_state), encoding="utf-8")
     trainer.save_extra(tmp)
-    shutil.rmtree(final, ignore_errors=True)
-    tmp.rename(final)  # the checkpoint appears whole, or not at all
-    write_text_atomic(folder / "latest", final.name)
-    _prune_buffers(folder, keep=final)
-    return final
 
 
 def _prune_buffers(folder: Path, keep: Path) -> None:

@@ -2,18 +2,22 @@
 
 Every bad input (a config value, an unknown key, a missing file, an unknown method) prints
 one line ``error: ...`` naming what is wrong and exits with status 2, before anything is
-written.
+written. A full disk is one ``error:`` line with status 1, Ctrl-C one ``interrupted:`` line
+with status 130 (``study.world.interrupts``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
 from pathlib import Path
 
 from study.world.config import ConfigError, load_scenario, parse_override, scenario_to_toml
+from study.world.interrupts import INTERRUPTED, interrupted_line, interruptible
+from study.world.io import FolderInUse, os_error_line
 
 
 def _split(text: str | None) -> tuple[str, ...] | None:
@@ -47,6 +51,7 @@ def _scenario(args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from study.pipeline import MAX_EPISODES
     from study.world.evaluate import evaluate, mean_metrics
     from study.world.io import write_text_atomic
     from study.world.registry import get_method
@@ -59,8 +64,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         method = get_method(args.method)
     except KeyError as err:
         raise ConfigError(str(err.args[0])) from None
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        method.check(config)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes must be an integer from 1 to {MAX_EPISODES}, got "
+                          f"{args.episodes}")
     if not 0 <= args.seed < 2**31:
         raise ConfigError(f"--seed must be an integer in 0..2^31-1, got {args.seed}")
     seeds = episode_seeds(args.seed, args.episodes)
@@ -112,19 +122,27 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from study.pipeline import check_study_name
+    from study.pipeline import check_separate_folders, check_study_name
     from study.report import write_report
     from study.results import ResultsError
+    from study.world.io import hold_folder
 
     try:
         check_study_name(args.name)
     except ValueError as err:
         raise ConfigError(f"--name {args.name!r}: {err}") from None
-    manifest = Path(args.runs) / args.name / "manifest.json"
-    try:
-        out_dir = write_report(manifest, Path(args.out) / args.name)
-    except (FileNotFoundError, ResultsError) as err:
-        raise ConfigError(str(err)) from None
+    check_separate_folders(Path(args.runs), Path(args.out), args.name)
+    study_dir = Path(args.runs) / args.name
+    manifest = study_dir / "manifest.json"
+    with contextlib.ExitStack() as owned:
+        if manifest.exists():  # not while a study changes its runs (nor writes this report)
+            # read-only runs need no lock: no study can change them either
+            with contextlib.suppress(PermissionError):
+                owned.enter_context(hold_folder(study_dir, "--runs"))
+        try:
+            out_dir = write_report(manifest, Path(args.out) / args.name)
+        except (FileNotFoundError, ResultsError) as err:
+            raise ConfigError(str(err)) from None
     print(f"wrote {out_dir / 'report.md'}")
     return 0
 
@@ -213,13 +231,23 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; the exit status (2: bad input, 1: the work failed, 130: Ctrl-C)."""
     warnings.showwarning = _one_line_warning  # e.g. an old spelling in a study TOML
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
-    except ConfigError as err:
+        with interruptible():
+            return args.handler(args)
+    except (ConfigError, FolderInUse) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # a full disk, a folder made read-only while it ran
+        print(f"error: {os_error_line(err)}; finished work is kept, run the same command "
+              "again once there is room", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(interrupted_line(f"python -m study {args.command}", "what finished is kept; run "
+                               "the same command again to go on from there"), file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ jobs wrote; it never re-runs anything.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
@@ -48,7 +49,13 @@ from study.world.config import (
     to_toml,
     validation_error_line,
 )
-from study.world.io import csv_text, file_sha256, folder_checksums, write_text_atomic
+from study.world.io import (
+    csv_text,
+    file_sha256,
+    folder_checksums,
+    hold_folder,
+    write_text_atomic,
+)
 from study.world.metrics import METRIC_NAMES
 from study.world.registry import StageContext, get_method, get_stage, method_names, stages_for
 
@@ -58,6 +65,7 @@ EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 
 
 MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
+MAX_EPISODES = 100_000  # evaluation episodes per seed: every episode's row is held in memory
 
 
 def check_study_name(value: str) -> str:
@@ -79,7 +87,7 @@ class StudyConfig(StrictModel):
          "random", "bound"), min_length=1)
     seeds: tuple[Annotated[int, Field(ge=0, le=2**31 - 1)], ...] = Field((0, 1, 2),
                                                                           min_length=1)
-    episodes: int = Field(10, ge=1, le=100_000, description="evaluation episodes per seed")
+    episodes: int = Field(10, ge=1, le=MAX_EPISODES, description="evaluation episodes per seed")
     recorded_episodes: int = Field(
         1, ge=0, le=100, description="episodes of the first seed traced and recorded to Rerun "
         "per method × scenario")
@@ -159,6 +167,12 @@ class StudyConfig(StrictModel):
     def check(self) -> dict[str, ScenarioConfig]:
         """Everything that can fail before work starts: scenarios and stage settings."""
         scenarios = self.resolved_scenarios()
+        for method in self.methods:
+            for scenario in scenarios.values():
+                try:
+                    get_method(method).check(scenario)
+                except ValueError as err:
+                    raise ConfigError(str(err)) from None
         from study.world.rewards import get_designed_reward
 
         try:
@@ -392,8 +406,12 @@ def run_job(job: Job) -> float:
             evaluate_method(job.context)
         else:
             get_stage(job.stage).run(job.context)
+    except KeyboardInterrupt:
+        raise  # stopped, not failed (Ctrl-C): no error.txt, the job stays unfinished
     except BaseException:
-        write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
+        # On a full disk the report may not fit either: the failure itself still counts.
+        with contextlib.suppress(OSError):
+            write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
         raise
     wall = time.perf_counter() - start
     (job.out_dir / "error.txt").unlink(missing_ok=True)
@@ -440,11 +458,27 @@ def _verified(jobs: Sequence[Job]) -> list[str]:
     for job in jobs:
         if not job.done:
             continue
-        reason = changed_output(job.out_dir)
-        if reason is not None:
-            shutil.rmtree(job.out_dir)
-            notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+        try:
+            reason = changed_output(job.out_dir)
+            if reason is not None:
+                shutil.rmtree(job.out_dir)
+                notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+        except OSError as err:  # a read-only folder: the study cannot redo the job
+            raise ConfigError(f"{job.label}: its outputs in {job.out_dir} changed since it "
+                              f"finished, and they cannot be cleared to run it again "
+                              f"({err.strerror or err}); make the folder writable or remove "
+                              "it") from None
     return notes
+
+
+def check_separate_folders(runs_root: Path, reports_root: Path, name: str) -> None:
+    """``ConfigError`` if the study's report folder and its runs folder are one folder, or
+    one lies inside the other: the report would be written over the jobs it is read from."""
+    runs, report = (Path(runs_root) / name).resolve(), (Path(reports_root) / name).resolve()
+    if runs == report or runs in report.parents or report in runs.parents:
+        raise ConfigError(f"--runs {runs_root} and --out {reports_root}: the study's runs "
+                          f"({runs}) and its report ({report}) would share a folder; give "
+                          "them different folders")
 
 
 class StudyError(RuntimeError):
@@ -491,14 +525,21 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
               reports_root: Path = Path("reports"), executor: str = "process",
               workers: int | None = None, address: str | None = None,
               progress: bool = True) -> Path:
-    """Run every unfinished job of the study, then write ``reports_root/<name>/``."""
+    """Run every unfinished job of the study, then write ``reports_root/<name>/``.
+
+    The study's folder ``runs_root/<name>/`` is owned by this process throughout
+    (``hold_folder``): a second study of the same name and runs folder is refused with
+    ``FolderInUse`` naming this one, so that no job ever runs twice at once."""
     from study.executors import make_executor, run_graph
     from study.report import write_report
 
     jobs = build_jobs(config, runs_root)
-    # The executor first: a bad --executor, --workers or --address fails before anything is
-    # written.
-    with make_executor(executor, workers=workers, address=address) as backend:
+    check_separate_folders(runs_root, reports_root, config.name)
+    # The lock outside the executor: it is let go only once every worker has stopped. (A bad
+    # --executor, --workers or --address still leaves nothing: the lock removes the folder
+    # it made, empty.)
+    with hold_folder(Path(runs_root) / config.name, "--runs"), \
+            make_executor(executor, workers=workers, address=address) as backend:
         for note in _verified(jobs):
             print(note, file=sys.stderr)
         manifest = write_manifest(config, jobs, runs_root)
@@ -509,7 +550,8 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
             first_key, message = next(iter(failures.items()))
             first = next(j for j in jobs if j.key == first_key)
             more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+            details = first.out_dir / "error.txt"
             raise StudyError(f"stage '{first.label}' failed: {message}{more}; finished stages "
-                             f"are kept in {Path(runs_root) / config.name}, details in "
-                             f"{first.out_dir / 'error.txt'}")
+                             f"are kept in {Path(runs_root) / config.name}"
+                             + (f", details in {details}" if details.exists() else ""))
     return write_report(manifest, Path(reports_root) / config.name)
