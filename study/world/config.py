@@ -82,11 +82,6 @@ class AUVConfig(StrictModel):
         "ground velocity / v_max, its norm clipped to 1 and mapped onto [v_min, v_max] "
         "(docs/model.md: why the default stays polar)",
     )
-    action_dead_zone: float = Field(
-        0.0, ge=0, lt=1, description="the first this fraction of an action's speed range (the "
-        "polar a0 from -1, the cartesian norm from 0) commands v_min, the rest maps linearly "
-        "onto [v_min, v_max]: stopping is then a region of the action space, not one point "
-        "(docs/model.md, 'An action space where stopping is easy'); 0: none")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(

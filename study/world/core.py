@@ -185,7 +185,6 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("speed_max", float, "auv.speed_max_mps"),
     # Action mode: (a0, a1) a ground-velocity vector (True) or (speed, heading).
     ("cartesian", bool, lambda c: c.auv.action_mode == "cartesian"),
-    ("dead_zone", float, "auv.action_dead_zone"),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -240,9 +239,6 @@ def action_for(config: ScenarioConfig, speed: np.ndarray | float,
     # Fraction of the speed range: the polar a0 maps it to [-1, 1], the cartesian norm is it.
     fraction = np.clip((np.asarray(speed, dtype=np.float64) - v_min) / max(v_max - v_min, 1e-12),
                        0.0, 1.0)
-    dead_zone = auv.action_dead_zone
-    if dead_zone > 0.0:  # past the dead zone; v_min itself is its inner edge
-        fraction = np.where(fraction > 0.0, dead_zone + fraction * (1.0 - dead_zone), 0.0)
     actions = np.empty((*direction.shape[:-1], 2))
     if auv.action_mode == "polar":
         actions[..., 0] = 2.0 * fraction - 1.0
@@ -286,29 +282,20 @@ def _finish_repair(s: WorldArrays, b: int, j: int) -> None:
 
 
 @world_helper
-def _past_dead_zone(fraction: float, dead_zone: float) -> float:
-    """The share of the speed range commanded by a raw fraction in [0, 1] of it: 0 within
-    the dead zone, then linear up to 1 (the identity when there is no dead zone)."""
-    if dead_zone <= 0.0:
-        return fraction
-    return max(fraction - dead_zone, 0.0) / (1.0 - dead_zone)
-
-
-@world_helper
 def _commanded_velocity(a0: float, a1: float, speed_min: float, speed_max: float,
-                        cartesian: bool, dead_zone: float) -> tuple[float, float]:
+                        cartesian: bool) -> tuple[float, float]:
     """The ground velocity (m/s) an action (a0, a1) commands; see ``action_for``."""
     a0 = min(max(a0, -1.0), 1.0)
     a1 = min(max(a1, -1.0), 1.0)
     span = speed_max - speed_min
     if not cartesian:  # speed from a0, heading a1·π (the authors' code)
-        speed = speed_min + _past_dead_zone((a0 + 1.0) * 0.5, dead_zone) * span
+        speed = speed_min + (a0 + 1.0) * 0.5 * span
         return speed * math.cos(a1 * math.pi), speed * math.sin(a1 * math.pi)
     # (a0, a1) is the direction; its norm, clipped to 1, sets the speed within [v_min, v_max].
     norm = math.sqrt(a0 * a0 + a1 * a1)
     if norm == 0.0:  # no direction: v_min along +x, as the polar mode's a1 = 0
         return speed_min, 0.0
-    scale = (speed_min + _past_dead_zone(min(norm, 1.0), dead_zone) * span) / norm
+    scale = (speed_min + min(norm, 1.0) * span) / norm
     return a0 * scale, a1 * scale
 
 
@@ -318,7 +305,7 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
     dt = p.dt
     # 1. Commanded ground velocity; station-keeping while repairing.
     ux, uy = _commanded_velocity(actions[b, j, 0], actions[b, j, 1], p.speed_min,
-                                 p.speed_max, p.cartesian, p.dead_zone)
+                                 p.speed_max, p.cartesian)
     if s.repairing[b, j]:
         ux = 0.0
         uy = 0.0

@@ -179,25 +179,20 @@ def test_level_repair_reward_is_paid_to_the_time_limit_on_termination():
     assert out.reward_terms["repair"][0, 0] == pytest.approx(5.0 * (1 + 99))
 
 
-def test_greedy_controller_flies_the_same_episode_in_every_action_encoding():
-    # The controller commands ground velocities; the action mode and the dead zone only change
-    # their encoding.
+def test_greedy_controller_flies_the_same_episode_in_both_action_modes():
+    # The controller commands ground velocities; the action mode only changes their encoding.
     cores = {}
-    for mode, dead_zone in [("cartesian", 0.0), ("polar", 0.0), ("cartesian", 0.5),
-                            ("polar", 0.5)]:
-        config = load_scenario("turbulent", auv__action_mode=mode,
-                               auv__action_dead_zone=dead_zone)
+    for mode in ("cartesian", "polar"):
+        config = load_scenario("turbulent", auv__action_mode=mode)
         core = NodeRepairCore(config, 2)
         observations = core.reset([5, 6])
         controller = GreedyController(config)
         for _ in range(300):
             observations = core.step(controller.act(observations)).observations
-        cores[mode, dead_zone] = core
-    reference = cores["cartesian", 0.0]
-    assert reference.repaired.sum() > 0
-    for core in cores.values():
-        np.testing.assert_allclose(core.position, reference.position, atol=1e-6)
-        np.testing.assert_array_equal(core.repaired, reference.repaired)
+        cores[mode] = core
+    np.testing.assert_allclose(cores["cartesian"].position, cores["polar"].position, atol=1e-6)
+    np.testing.assert_array_equal(cores["cartesian"].repaired, cores["polar"].repaired)
+    assert cores["polar"].repaired.sum() > 0
 
 
 def test_observation_gives_the_target_direction_and_distance_at_the_approach_scale():

@@ -215,35 +215,11 @@ def test_a_nonzero_minimum_speed_holds_in_both_modes(mode):
     np.testing.assert_allclose(core.velocity[0, 0], [0.0, -1.25], atol=1e-12)
 
 
-# With a dead zone of 0.5: the inner half of the speed range commands v_min (here 0, a stop),
-# the outer half maps linearly onto [v_min, v_max].
-DEAD_ZONE_MAPPINGS = [
-    ("cartesian", (0.3, -0.4), (0.0, 0.0)),  # norm 0.5: the zone's edge, still a stop
-    ("cartesian", (0.45, 0.0), (0.0, 0.0)),
-    ("cartesian", (0.0, 0.75), (0.0, 1.0)),  # halfway through the rest: 1 m/s
-    ("cartesian", (1.0, 1.0), (math.sqrt(2.0), math.sqrt(2.0))),
-    ("polar", (-0.2, 0.5), (0.0, 0.0)),  # (a0 + 1)/2 = 0.4 < 0.5: stop
-    ("polar", (0.5, 0.5), (0.0, 1.0)),  # (a0 + 1)/2 = 0.75: 1 m/s, heading π/2
-    ("polar", (1.0, 1.0), (-2.0, 0.0)),
-]
-
-
-@pytest.mark.parametrize(("mode", "action", "velocity"), DEAD_ZONE_MAPPINGS)
-def test_a_dead_zone_makes_the_inner_actions_a_stop(mode, action, velocity):
-    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode,
-                         auv__action_dead_zone=0.5)
-    core = placed_core(config, [(100.0, 100.0)])
-    core.step(np.array([[action]], dtype=float))
-    np.testing.assert_allclose(core.velocity[0, 0], velocity, atol=1e-12)
-
-
-@pytest.mark.parametrize("dead_zone", [0.0, 0.5])
 @pytest.mark.parametrize("mode", ["cartesian", "polar"])
 @pytest.mark.parametrize(("speed", "heading"), [(0.0, 0.0), (0.7, 2.5), (2.0, -1.0),
                                                  (1.3, math.pi)])
-def test_action_for_inverts_the_mapping(mode, speed, heading, dead_zone):
-    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode,
-                         auv__action_dead_zone=dead_zone)
+def test_action_for_inverts_the_mapping(mode, speed, heading):
+    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode=mode)
     core = placed_core(config, [(100.0, 100.0)])
     action = action_for(config, speed, heading)
     assert np.all(np.abs(action) <= 1.0)
