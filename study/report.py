@@ -306,6 +306,29 @@ def _gap_table(runs: StudyRuns, table, scenarios: list[str]) -> Table | None:
     return Table(tuple(header), tuple(rows))
 
 
+def ranking_by(table, methods: list[str], scenario: str, metric: str) -> list[str]:
+    """The methods with a value of ``metric`` in ``scenario``, best (largest IQM) first; ties
+    keep the study's order."""
+    have = [m for m in methods if (m, scenario, metric) in table
+            and not math.isnan(table[(m, scenario, metric)][0])]
+    return sorted(have, key=lambda m: -table[(m, scenario, metric)][0])
+
+
+def ranking_note(table, methods: list[str], scenario: str) -> str:
+    """One sentence: do the paper's reward (Table I's cumulative reward) and Eq. 10's net
+    profit rank the methods of ``scenario`` alike? The bound is no executed method."""
+    executed = [m for m in methods if m != "bound"]
+    by_reward = ranking_by(table, executed, scenario, "cumulative_reward")
+    by_profit = ranking_by(table, executed, scenario, "net_profit")
+    if by_reward == by_profit:
+        return (f"`{scenario}`: the paper's reward and Eq. 10's net profit rank the methods "
+                f"alike ({' > '.join(by_profit)}).")
+    return (f"`{scenario}`: the paper's reward and Eq. 10's net profit rank the methods "
+            f"differently (by the paper's reward {' > '.join(by_reward)}; by net profit "
+            f"{' > '.join(by_profit)}), since the paper's R2 pays the repair level every step "
+            "and so rewards repairing early, which Eq. 10 does not pay for.")
+
+
 def _learning_curves(runs: StudyRuns, scenario: str, figures: Path, table) -> list[Block]:
     from study.figures import learning_curve_figure
 
@@ -476,6 +499,10 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Table(("Method", "Cumulative reward", "Repair rate", "Energy", "Collisions"),
               tuple((n, f"{r:g}", f"{m:g}", f"{e:g}", f"{c:g}")
                     for n, r, m, e, c in PAPER_TABLE_I)),
+    ]
+    blocks += [
+        Heading(3, "The two objectives' rankings (IQM)"),
+        Bullets(tuple(ranking_note(table, _methods_in_order(runs), s) for s in scenarios)),
     ]
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
