@@ -292,6 +292,10 @@ class ExpertConfig(StrictModel):
         0.0, ge=0, le=1e3, description="potential-based shaping of the buffer rewards, "
         "γΦ(s') − Φ(s) with Φ = −this × the distance (m) to the AUV's target (0: off); it "
         "leaves the optimal policy unchanged (curves and evaluations keep the true rewards)")
+    time_limit: Literal["bootstrap", "terminal"] = Field(
+        "bootstrap", description="an episode cut by the time limit: 'bootstrap' (SB3's "
+        "TimeLimit.truncated, the target bootstraps through it) or 'terminal' (a true end, "
+        "right when the time left is observed, as here: what is not repaired by then is lost)")
     sac: SACConfig = Field(default_factory=SACConfig)
 
 

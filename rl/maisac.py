@@ -162,11 +162,14 @@ class MAISACTrainer:
         actions = self._act(self.observations)
         out = relabelled_step(core, actions, self.reward_relabel)
         done = out.terminated | out.truncated
-        infos = sb3_adapter.time_limit_infos(out.terminated, out.truncated)
+        # With the time left in the observation the time limit is a true end (Pardo et al.,
+        # "Time Limits in Reinforcement Learning", ICML 2018); SB3 bootstraps through it.
+        final = done if config.time_limit == "terminal" else out.terminated
+        infos = sb3_adapter.time_limit_infos(final, out.truncated)
         rewards = out.rewards
         if config.approach_shaping > 0:
             rewards = rewards + approach_shaping(self.core.layout, self.observations,
-                                                 out.observations, out.terminated,
+                                                 out.observations, final,
                                                  config.sac.gamma, config.approach_shaping,
                                                  self.scenario.diagonal_m)
         for j, model in enumerate(self.models):

@@ -225,3 +225,19 @@ def test_shaping_changes_the_buffer_rewards_but_not_the_curve(tmp_path):
     added = buffer.rewards[:40] - plain.models[1].replay_buffer.rewards[:40]
     np.testing.assert_allclose(added, expected, rtol=1e-4, atol=1e-3)
     assert np.abs(added).max() > 0.1
+
+
+@pytest.mark.parametrize("time_limit", ["bootstrap", "terminal"])
+def test_the_time_limit_is_a_timeout_or_a_true_end_in_the_buffers(tmp_path, time_limit):
+    # The tiny scenario's episodes are cut at 40 steps; warm-up only, so nothing learns.
+    config = tiny_config(steps=160).model_copy(update={"time_limit": time_limit})
+    trainer = MAISACTrainer(config, tmp_path)
+    for _ in range(40):
+        trainer.step()
+    assert trainer.episodes_done == config.n_worlds  # each world ended once, at the limit
+    buffer = trainer.models[0].replay_buffer
+    last = buffer.dones[39] > 0.5  # the 4 worlds' step at the limit
+    assert last.all()
+    expected = 0.0 if time_limit == "terminal" else 1.0
+    assert np.array_equal(buffer.timeouts[39], np.full(4, expected))
+    assert not buffer.timeouts[:39].any()
