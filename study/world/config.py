@@ -82,6 +82,11 @@ class AUVConfig(StrictModel):
         "ground velocity / v_max, its norm clipped to 1 and mapped onto [v_min, v_max] "
         "(docs/model.md: why the default stays polar)",
     )
+    action_frame: Literal["world", "target"] = Field(
+        "world", description="the frame an action's direction is read in: 'world' (x east, "
+        "y north) or 'target' (x towards the AUV's target node, the observation's "
+        "target_direction; the world frame without a target): then 'straight at the target' "
+        "is one constant action (docs/model.md, 'Thrift')")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(

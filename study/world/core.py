@@ -185,6 +185,8 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("speed_max", float, "auv.speed_max_mps"),
     # Action mode: (a0, a1) a ground-velocity vector (True) or (speed, heading).
     ("cartesian", bool, lambda c: c.auv.action_mode == "cartesian"),
+    # Action frame: directions relative to the way to the target (True) or the world's axes.
+    ("target_frame", bool, lambda c: c.auv.action_frame == "target"),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -226,16 +228,27 @@ def params_of(config: ScenarioConfig) -> Params:
 
 
 def action_for(config: ScenarioConfig, speed: np.ndarray | float,
-               direction: np.ndarray) -> np.ndarray:
+               direction: np.ndarray, frame: np.ndarray | None = None) -> np.ndarray:
     """The actions [..., 2] that command a ground speed (m/s) along ``direction`` [..., 2].
 
     The inverse of the step's action mapping in either ``auv.action_mode``; ``direction`` need
     not be of unit length, and a zero direction means +x. The speed is clipped to
-    [v_min, v_max], the range an action can command.
+    [v_min, v_max], the range an action can command. With ``auv.action_frame = "target"``,
+    ``frame`` [..., 2] is the unit vector towards each AUV's target (the observation's
+    ``target_direction``; zero without one: the world frame).
     """
     auv = config.auv
     v_min, v_max = auv.speed_min_mps, auv.speed_max_mps
     direction = np.asarray(direction, dtype=np.float64)
+    if auv.action_frame == "target":
+        if frame is None:
+            raise ValueError("auv.action_frame = 'target': action_for needs the frame")
+        fx, fy = (np.asarray(frame, dtype=np.float64)[..., k] for k in (0, 1))
+        world = (fx == 0.0) & (fy == 0.0)
+        fx = np.where(world, 1.0, fx)
+        # The frame's coordinates of the direction: rotate by minus the frame's angle.
+        direction = np.stack([direction[..., 0] * fx + direction[..., 1] * fy,
+                              direction[..., 1] * fx - direction[..., 0] * fy], axis=-1)
     # Fraction of the speed range: the polar a0 maps it to [-1, 1], the cartesian norm is it.
     fraction = np.clip((np.asarray(speed, dtype=np.float64) - v_min) / max(v_max - v_min, 1e-12),
                        0.0, 1.0)
@@ -306,6 +319,13 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
     # 1. Commanded ground velocity; station-keeping while repairing.
     ux, uy = _commanded_velocity(actions[b, j, 0], actions[b, j, 1], p.speed_min,
                                  p.speed_max, p.cartesian)
+    m = s.target[b, j]
+    if p.target_frame and m >= 0:  # rotate the frame's x axis onto the way to the target
+        distance = _node_distance(s, b, j, m)
+        if distance > 0.0:
+            fx = (s.node_position[b, m, 0] - s.position[b, j, 0]) / distance
+            fy = (s.node_position[b, m, 1] - s.position[b, j, 1]) / distance
+            ux, uy = ux * fx - uy * fy, ux * fy + uy * fx
     if s.repairing[b, j]:
         ux = 0.0
         uy = 0.0

@@ -60,7 +60,11 @@ repaired and counted for that AUV.
 ``polar``, is the first release's mapping). v1: the observation gains the target's direction
 and its distance at the approach scale (``[16:19]``; the other AUVs' offsets move from ``[16:]``
 to ``[19:]``): with the offset / diagonal alone, the last 6 m of an approach spanned ±0.02 of
-the input and the learned experts headed only loosely for their targets.
+the input and the learned experts headed only loosely for their targets. v2:
+``auv.action_frame="target"`` added (the default, ``"world"``, is v1's): an action's direction
+is then read in the frame whose x axis points at the AUV's target (the observation's
+``target_direction``; the world frame without a target), so heading straight for the target
+is one constant action and the speed along the way one number (docs/model.md, "Thrift").
 """
 
 from __future__ import annotations

@@ -179,20 +179,24 @@ def test_level_repair_reward_is_paid_to_the_time_limit_on_termination():
     assert out.reward_terms["repair"][0, 0] == pytest.approx(5.0 * (1 + 99))
 
 
-def test_greedy_controller_flies_the_same_episode_in_both_action_modes():
-    # The controller commands ground velocities; the action mode only changes their encoding.
+def test_greedy_controller_flies_the_same_episode_in_every_action_encoding():
+    # The controller commands ground velocities; the action mode and frame only change their
+    # encoding (the target frame is read from the float32 observation, hence the tolerance).
     cores = {}
     for mode in ("cartesian", "polar"):
-        config = load_scenario("turbulent", auv__action_mode=mode)
-        core = NodeRepairCore(config, 2)
-        observations = core.reset([5, 6])
-        controller = GreedyController(config)
-        for _ in range(300):
-            observations = core.step(controller.act(observations)).observations
-        cores[mode] = core
-    np.testing.assert_allclose(cores["cartesian"].position, cores["polar"].position, atol=1e-6)
-    np.testing.assert_array_equal(cores["cartesian"].repaired, cores["polar"].repaired)
-    assert cores["polar"].repaired.sum() > 0
+        for frame in ("world", "target"):
+            config = load_scenario("turbulent", auv__action_mode=mode, auv__action_frame=frame)
+            core = NodeRepairCore(config, 2)
+            observations = core.reset([5, 6])
+            controller = GreedyController(config)
+            for _ in range(300):
+                observations = core.step(controller.act(observations)).observations
+            cores[mode, frame] = core
+    reference = cores["cartesian", "world"]
+    assert reference.repaired.sum() > 0
+    for core in cores.values():
+        np.testing.assert_allclose(core.position, reference.position, atol=1e-4)
+        np.testing.assert_array_equal(core.repaired, reference.repaired)
 
 
 def test_observation_gives_the_target_direction_and_distance_at_the_approach_scale():

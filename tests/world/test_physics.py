@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from study.world.config import CurrentConfig, EnergyConfig, VortexConfig, load_scenario
+from study.world.core import action_for as core_action_for
 from study.world.energy import drag_force_n, drag_power_coefficient, power_w
 from study.world.nodes import repair_priority
 from study.world.ocean import CurrentField
@@ -227,3 +228,48 @@ def test_action_for_inverts_the_mapping(mode, speed, heading):
     np.testing.assert_allclose(core.velocity[0, 0],
                                [speed * math.cos(heading), speed * math.sin(heading)],
                                atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ target frame
+def _one_auv_north_of_its_target(mode: str):
+    """One AUV at (100, 100), its only damaged node 50 m due south: the target frame's x axis
+    points to −y."""
+    config = still_water(n_auvs=1, n_nodes=2, auv__action_mode=mode,
+                         auv__action_frame="target")
+    core = placed_core(config, [(100.0, 100.0)], node_positions=[(100.0, 50.0), (20.0, 20.0)],
+                       damaged=[True, False])
+    assert core.state.target[0, 0] == 0
+    return config, core
+
+
+@pytest.mark.parametrize(("mode", "action", "velocity"), [
+    ("cartesian", (0.5, 0.0), (0.0, -1.0)),  # straight at the target, 1 m/s
+    ("cartesian", (0.0, 0.5), (1.0, 0.0)),  # to its left, seen from the AUV
+    ("polar", (0.0, 0.0), (0.0, -1.0)),  # heading 0: at the target
+    ("polar", (1.0, 0.5), (2.0, 0.0)),  # heading π/2 from it
+])
+def test_the_target_frame_reads_directions_relative_to_the_way_to_the_target(mode, action,
+                                                                            velocity):
+    _, core = _one_auv_north_of_its_target(mode)
+    core.step(np.array([[action]], dtype=float))
+    np.testing.assert_allclose(core.velocity[0, 0], velocity, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["cartesian", "polar"])
+def test_action_for_inverts_the_target_frame_with_the_observed_direction(mode):
+    config, core = _one_auv_north_of_its_target(mode)
+    frame = core.refresh()[0, 0, core.layout.target_direction]
+    np.testing.assert_allclose(frame, [0.0, -1.0], atol=1e-7)
+    action = core_action_for(config, 1.3, np.array([0.6, 0.8]), frame=frame)
+    core.step(action[None, None])
+    np.testing.assert_allclose(core.velocity[0, 0], [0.78, 1.04], atol=1e-6)
+    with pytest.raises(ValueError, match="needs the frame"):
+        core_action_for(config, 1.3, np.array([0.6, 0.8]))
+
+
+def test_without_a_target_the_target_frame_is_the_world_frame():
+    config = still_water(n_auvs=1, nodes__damaged_fraction=0.0, auv__action_mode="cartesian",
+                         auv__action_frame="target")
+    core = placed_core(config, [(100.0, 100.0)])
+    core.step(np.array([[(0.5, 0.0)]]))
+    np.testing.assert_allclose(core.velocity[0, 0], [1.0, 0.0], atol=1e-12)

@@ -187,14 +187,19 @@ register_designed_reward(DesignedReward(
 # step: the few units by which one action beats another drown in that. Paying each gain of the
 # repair rate once, at Eq. 10's prices ×10, keeps what a repair is worth and removes both.
 NET_PROFIT_STEPS_REWARD = "net-profit-steps"
-NET_PROFIT_STEPS_SOURCE = f'''\
+
+
+def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj) -> str:
+    """Eq. 10's net profit paid as it accrues (×10), plus R3 and R4, with the energy price
+    ``omega_per_kj`` (Eq. 10's ω: 0.1 per kJ)."""
+    return f'''\
 import numpy as np
 
 # Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10); the seed's
 # weights of R3 and R4.
 SCALE = 10.0
 DELTA = {_PROFIT.delta!r}  # per unit of team repair rate
-OMEGA_PER_KJ = {_PROFIT.omega_per_kj!r}  # per kJ of energy
+OMEGA_PER_KJ = {omega_per_kj!r}  # per kJ of energy
 SIGMA = {_PROFIT.sigma!r}  # per collision
 {_SAFETY_AND_APPROACH_WEIGHTS}
 
@@ -206,6 +211,9 @@ def reward(state):
               - SIGMA * state["new_collisions"])
 {_SAFETY_AND_APPROACH_TERMS}    return SCALE * profit + r3 + r4
 '''
+
+
+NET_PROFIT_STEPS_SOURCE = net_profit_steps_source()
 register_designed_reward(DesignedReward(
     name=NET_PROFIT_STEPS_REWARD,
     source=NET_PROFIT_STEPS_SOURCE,
@@ -222,3 +230,10 @@ def __getattr__(name: str) -> str:
                       stacklevel=2)
         return PAPER_REWARD_SOURCE
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+# EXPERIMENT (issue 21): energy priced k times Eq. 10's ω in training.
+for _k in (3, 5, 10, 15, 20):
+    register_designed_reward(DesignedReward(
+        name=f"net-profit-steps-energy{_k}", source=net_profit_steps_source(_PROFIT.omega_per_kj * _k),
+        description=f"net-profit-steps with energy priced {_k}× Eq. 10's ω",
+        origin="built-in: experiment", trusted=True))
