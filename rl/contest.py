@@ -31,6 +31,20 @@ from study.world.rewards.relabel import relabel_hook
 # The study sets these per scenario and seed; a stage's settings may not.
 _STUDY_OWNED = ("scenario", "seed", "overrides")
 DATASET_FILE = "dataset.npz"
+DATASET_EPISODES = 50  # a dataset stage's episodes when its settings name none
+DATASET_MAX_WORLDS = 256  # worlds a dataset's rollouts step at once
+
+# Bump a stage's number when a code change alters what it produces for the same settings: its
+# jobs and everything downstream of them get new keys and run again (docs/design.md, "Job
+# keys"). A change of a config default needs no bump: the key holds the resolved settings.
+RESULT_VERSION = {"expert": 1, "dataset": 1, "maicql": 1, "bc": 1, "iql": 1, "gail": 1}
+
+# The ETA's and the scheduler's prior cost of one work unit (seconds) until a study has
+# measured the stage's own rate: the quick preset's jobs on a 2-core AMD EPYC (issue 24), per
+# joint transition (expert, GAIL), per episode (dataset), per gradient step (the offline
+# learners). docs/design.md, "The ETA".
+PRIOR_S_PER_UNIT = {"expert": 0.0057, "dataset": 0.3, "maicql": 0.077, "bc": 0.003,
+                    "iql": 0.01, "gail": 0.009}
 
 
 def _refuse_study_owned(stage: str, settings: Mapping[str, Any]) -> None:
@@ -54,6 +68,17 @@ def _expert_config(stage: str, settings: Mapping[str, Any], scenario: str = "cal
 
 def check_expert_settings(settings: dict[str, Any]) -> None:
     _expert_config("expert", settings)
+
+
+def resolved_expert_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """A MAISAC run's full ``ExpertConfig``, defaults included, less what the study sets."""
+    return _expert_config("expert", settings).model_dump(mode="json",
+                                                         exclude=set(_STUDY_OWNED))
+
+
+def steps_setting(resolved: dict[str, Any]) -> int:
+    """A learner's work units: its ``steps`` (transitions, or gradient steps)."""
+    return int(resolved["steps"])
 
 
 def train_expert(context: StageContext) -> None:
@@ -80,7 +105,7 @@ def check_dataset_settings(settings: dict[str, Any]) -> None:
     if unknown:
         raise ConfigError(f"stages.dataset.{unknown[0]}: unknown setting (known: episodes, "
                           "mixture)")
-    episodes = settings.get("episodes", 1)
+    episodes = settings.get("episodes", DATASET_EPISODES)
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"stages.dataset.episodes: must be an integer >= 1, got {episodes!r}")
     mixture = settings.get("mixture", "expert")
@@ -89,11 +114,17 @@ def check_dataset_settings(settings: dict[str, Any]) -> None:
                           f"{', '.join(MIXTURES)}")
 
 
+def resolved_dataset_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    return {"episodes": settings.get("episodes", DATASET_EPISODES),
+            "mixture": settings.get("mixture", "expert"), "max_worlds": DATASET_MAX_WORLDS}
+
+
 def collect_dataset(context: StageContext) -> None:
     from rl.dataset import collect, save_dataset
 
-    dataset = collect(context.inputs["expert"], context.settings.get("episodes", 50),
-                      context.settings.get("mixture", "expert"), seed=context.seed,
+    resolved = resolved_dataset_settings(context.settings)
+    dataset = collect(context.inputs["expert"], resolved["episodes"], resolved["mixture"],
+                      seed=context.seed, max_worlds=resolved["max_worlds"],
                       reward_relabel=relabel_hook(context.reward, context.scenario),
                       reward_name=context.reward)
     save_dataset(dataset, context.out_dir / DATASET_FILE)
@@ -123,6 +154,25 @@ def check_offline_settings(settings: dict[str, Any], stage: str) -> None:
     """A stage's settings of an offline learner (``stage``: its name, 'maicql', 'bc' or
     'iql'), checked by ``rl.offline.OfflineConfig``."""
     _offline_config(stage, settings)
+
+
+def _resolved_offline_settings(stage: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
+    """The run's settings of ``OfflineConfig`` (less the study's seed) and, under
+    ``learner``, the learner's own full config as ``make_learner`` builds it: the fields of
+    other learners stay out, so that their defaults do not rerun this one."""
+
+    def resolve(settings: dict[str, Any]) -> dict[str, Any]:
+        from rl.offline import LEARNER_SETTINGS, LEARNERS
+
+        config = _offline_config(stage, settings)
+        passed_on = {name for names in LEARNER_SETTINGS.values() for name in names}
+        run = config.model_dump(mode="json", exclude={"seed", "source", *passed_on})
+        learner_config = LEARNERS[stage][1](**{name: getattr(config, name)
+                                               for name in LEARNER_SETTINGS[stage]})
+        return {**run, "learner": learner_config.model_dump(mode="json")}
+
+    resolve.__name__ = resolve.__qualname__ = f"resolved_{stage}_settings"
+    return resolve
 
 
 def _offline_settings_check(stage: str) -> Callable[[dict[str, Any]], None]:
@@ -166,6 +216,18 @@ def check_gail_settings(settings: dict[str, Any]) -> None:
     _expert_config("gail", settings)
 
 
+def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """The generators' full ``ExpertConfig`` and, under ``discriminator``, ``GAILConfig``'s
+    defaults (the study sets none of them; the dataset is the job's input)."""
+    from rl.gail import GAILConfig
+
+    generators = _expert_config("gail", settings).model_dump(mode="json",
+                                                             exclude=set(_STUDY_OWNED))
+    discriminator = GAILConfig(dataset=DATASET_FILE).model_dump(mode="json",
+                                                               exclude={"dataset"})
+    return {**generators, "discriminator": discriminator}
+
+
 def train_gail(context: StageContext) -> None:
     from rl.gail import GAILConfig, GAILTrainer
 
@@ -192,22 +254,29 @@ def sac_policy(stage: str) -> Callable[[ScenarioConfig, int, Mapping[str, Path]]
 
 # ------------------------------------------------------------------ registration
 
-register_stage(StageSpec("expert", (), train_expert, check_expert_settings,
-                         "MAISAC: independent SAC per AUV in the simulator (the expert)",
-                         uses_reward=True))
-register_stage(StageSpec("dataset", ("expert",), collect_dataset, check_dataset_settings,
-                         "roll the expert out into a dataset", uses_reward=True))
-register_stage(StageSpec("maicql", ("dataset",), train_offline("maicql"),
-                         _offline_settings_check("maicql"),
-                         "MAICQL (Eqs. 20-24) on the dataset"))
-register_stage(StageSpec("bc", ("dataset",), train_offline("bc"),
-                         _offline_settings_check("bc"),
-                         "behaviour cloning on the dataset"))
-register_stage(StageSpec("iql", ("dataset",), train_offline("iql"),
-                         _offline_settings_check("iql"),
-                         "IQL: implicit Q-learning per AUV on the dataset"))
-register_stage(StageSpec("gail", ("dataset",), train_gail, check_gail_settings,
-                         "GAIL: discriminators + SAC generators in the simulator"))
+
+def _stage(name: str, needs: tuple[str, ...], run: Callable[[StageContext], None],
+           check: Callable[[dict[str, Any]], None],
+           resolve: Callable[[dict[str, Any]], dict[str, Any]], description: str,
+           work: Callable[[dict[str, Any]], int] = steps_setting,
+           uses_reward: bool = False) -> None:
+    register_stage(StageSpec(name, needs, run, check, description, uses_reward=uses_reward,
+                             resolve_settings=resolve, result_version=RESULT_VERSION[name],
+                             work=work, prior_s_per_unit=PRIOR_S_PER_UNIT[name]))
+
+
+_stage("expert", (), train_expert, check_expert_settings, resolved_expert_settings,
+       "MAISAC: independent SAC per AUV in the simulator (the expert)", uses_reward=True)
+_stage("dataset", ("expert",), collect_dataset, check_dataset_settings,
+       resolved_dataset_settings, "roll the expert out into a dataset",
+       work=lambda resolved: int(resolved["episodes"]), uses_reward=True)
+for _algo, _description in (("maicql", "MAICQL (Eqs. 20-24) on the dataset"),
+                            ("bc", "behaviour cloning on the dataset"),
+                            ("iql", "IQL: implicit Q-learning per AUV on the dataset")):
+    _stage(_algo, ("dataset",), train_offline(_algo), _offline_settings_check(_algo),
+           _resolved_offline_settings(_algo), _description)
+_stage("gail", ("dataset",), train_gail, check_gail_settings, resolved_gail_settings,
+       "GAIL: discriminators + SAC generators in the simulator")
 
 register_method(MethodSpec("MAICQL", "learner", None, "offline conservative Q-learning per AUV",
                            needs=("maicql",), load_policy=offline_policy("maicql")))

@@ -66,7 +66,8 @@ def _allocator(method: str) -> Allocator:
 
 register_method(MethodSpec(
     "OR-Tools plan", "solver", _plan_follower,
-    "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator"))
+    "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
+    prior_s_per_episode=7.0))  # the quick preset's 52-94 s for 11 episodes (issue 24)
 register_method(MethodSpec(
     "bound", "bound", None,
     "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "

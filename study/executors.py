@@ -1,8 +1,13 @@
 """Where a study's jobs run: in this process, on a local process pool, or on a Ray cluster.
 
-The scheduler (``run_graph``) is the same for all three: it submits every job whose upstream
-jobs have finished, waits for any one to finish, and repeats. A failed job's downstream jobs are
-skipped; independent jobs still run, so one failure loses no finished or unrelated work.
+The scheduler (``run_graph``, ``Schedule``) is the same for all three: it keeps as many jobs
+running as the backend has slots, each time starting the ready job (its upstream jobs finished)
+with the longest remaining chain of expected cost behind it (critical path first), and waits for
+any one to finish. A job's expected cost is its work units (steps, episodes) × its stage's
+seconds per unit measured in this run, or the stage's stated prior until then; the same model
+gives the ETA of the progress line. A failed job's downstream jobs are skipped; independent jobs
+still run, so one failure loses no finished or unrelated work. The order never changes a
+result: each job is deterministic given its own settings and seed.
 
 - ``serial``: one job at a time in this process (debugging, tests).
 - ``process`` (the default): a pool of worker processes started with ``spawn`` (no state forked
@@ -26,21 +31,45 @@ from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
-from typing import Any, Protocol
+from typing import Any, Protocol, TextIO
 
 from study.world.config import ConfigError
 from study.world.interrupts import children_ignore_interrupts
-from study.world.progress import Progress
+from study.world.progress import Clock, Progress
 
 EXECUTORS = ("serial", "process", "ray")
+POLL_S = 1.0  # how often the progress line reads the running jobs' reports
 
 
 class Backend(Protocol):
+    slots: int  # jobs it runs at once
+
     def submit(self, function: Callable[[Any], Any], job: Any) -> Any: ...
 
-    def wait_any(self, handles: Sequence[Any]) -> list[tuple[Any, str | None]]:
-        """Block until at least one handle finished; (handle, error message or None) each."""
+    def wait_any(self, handles: Sequence[Any],
+                 timeout: float | None = None) -> list[tuple[Any, str | None]]:
+        """Block until at least one handle finished, or ``timeout`` seconds passed (then
+        none may have); (handle, error message or None) each."""
         ...
+
+
+class GraphJob(Protocol):
+    """What the scheduler reads of a job (``study.pipeline.Job`` is one)."""
+
+    @property
+    def key(self) -> str: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def stage(self) -> str: ...
+    @property
+    def needs(self) -> tuple[str, ...]: ...  # keys of the jobs it reads
+    @property
+    def work(self) -> int: ...  # work units (steps, episodes)
+    @property
+    def prior_s_per_unit(self) -> float: ...  # a unit's seconds until measured
+    @property
+    def cost_group(self) -> str: ...  # jobs whose units cost alike: a stage, or one method
 
 
 def _one_line(err: BaseException) -> str:
@@ -49,6 +78,8 @@ def _one_line(err: BaseException) -> str:
 
 
 class SerialBackend:
+    slots = 1
+
     def __init__(self) -> None:
         self._results: dict[int, str | None] = {}
         self._next = 0
@@ -62,7 +93,8 @@ class SerialBackend:
             self._results[handle] = _one_line(err)
         return handle
 
-    def wait_any(self, handles: Sequence[int]) -> list[tuple[int, str | None]]:
+    def wait_any(self, handles: Sequence[int],
+                 timeout: float | None = None) -> list[tuple[int, str | None]]:
         return [(h, self._results.pop(h)) for h in handles]
 
 
@@ -142,6 +174,7 @@ def _worker_init() -> None:
 
 class ProcessBackend:
     def __init__(self, workers: int) -> None:
+        self.slots = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
                                         mp_context=multiprocessing.get_context("spawn"))
         self._stopped = False
@@ -170,8 +203,9 @@ class ProcessBackend:
         self.pool.shutdown(wait=True, cancel_futures=True)
         self._stopped = True
 
-    def wait_any(self, handles: Sequence[Future]) -> list[tuple[Future, str | None]]:
-        finished, _ = wait(handles, return_when=FIRST_COMPLETED)
+    def wait_any(self, handles: Sequence[Future],
+                 timeout: float | None = None) -> list[tuple[Future, str | None]]:
+        finished, _ = wait(handles, timeout=timeout, return_when=FIRST_COMPLETED)
         return [(f, None if f.exception() is None else _one_line(f.exception()))
                 for f in finished]
 
@@ -194,6 +228,8 @@ class RayBackend:
             if address is None:
                 options["num_cpus"] = workers
             ray.init(address=address, **options)
+        # One job per CPU the cluster has (a local instance: --workers, or every core).
+        self.slots = max(int(ray.cluster_resources().get("CPU", 1)), 1)
         self._remote: dict[Callable, Any] = {}
 
     def submit(self, function: Callable[[Any], Any], job: Any) -> Any:
@@ -201,8 +237,9 @@ class RayBackend:
             self._remote[function] = self.ray.remote(num_cpus=1, max_retries=0)(function)
         return self._remote[function].remote(job)
 
-    def wait_any(self, handles: Sequence[Any]) -> list[tuple[Any, str | None]]:
-        finished, _ = self.ray.wait(list(handles), num_returns=1)
+    def wait_any(self, handles: Sequence[Any],
+                 timeout: float | None = None) -> list[tuple[Any, str | None]]:
+        finished, _ = self.ray.wait(list(handles), num_returns=1, timeout=timeout)
         results = []
         for ref in finished:
             try:
@@ -247,41 +284,159 @@ def make_executor(name: str, workers: int | None = None,
         backend.close()
 
 
-def run_graph(jobs: Sequence[Any], backend: Backend, function: Callable[[Any], Any],
-              progress: bool = True, label: str = "study") -> dict[str, str]:
+class Schedule:
+    """The state of a run of a job graph: which jobs wait, run, finished, failed or were
+    skipped; their expected costs; the order to start them in; the ETA.
+
+    Expected cost of a job = its work units × its cost group's seconds per unit: measured in
+    this run (the summed wall seconds of the group's finished jobs over their summed units),
+    else its prior. A running job that reported progress (d of t steps after e seconds) has
+    e·(t − d)/d left, one that did not max(cost − e, 0). A job's chain is its remaining cost
+    plus the longest chain among the jobs that read it; ready jobs start longest chain first
+    (ties: the graph's order). The ETA is the larger of the remaining work spread over the
+    slots and the longest chain: neither can be beaten, and on a full pool the first rules."""
+
+    def __init__(self, jobs: Sequence[GraphJob], slots: int, clock: Clock,
+                 progress_of: Callable[[Any], tuple[int, int] | None] | None = None) -> None:
+        self.jobs = {job.key: job for job in jobs}
+        self.slots = max(slots, 1)
+        self.clock = clock
+        self.progress_of = progress_of
+        self.waiting: dict[str, GraphJob] = dict(self.jobs)
+        self.started: dict[str, float] = {}  # running jobs: key → when started
+        self.finished: set[str] = set()
+        self.failed: dict[str, str] = {}
+        self.skipped: set[str] = set()
+        self._order = {key: i for i, key in enumerate(self.jobs)}
+        self._readers: dict[str, list[str]] = {key: [] for key in self.jobs}
+        for job in jobs:
+            for need in job.needs:
+                if need in self._readers:
+                    self._readers[need].append(job.key)
+        self._measured: dict[str, tuple[float, int]] = {}  # group → (seconds, units)
+
+    # -------------------------------------------------------------- costs
+
+    def seconds_per_unit(self, job: GraphJob) -> float:
+        seconds, units = self._measured.get(job.cost_group, (0.0, 0))
+        return seconds / units if units else job.prior_s_per_unit
+
+    def remaining_s(self, key: str) -> float:
+        """Expected seconds left of the job ``key`` (0 once it is no longer pending)."""
+        job = self.jobs[key]
+        if key in self.started:
+            elapsed = self.clock() - self.started[key]
+            report = self.progress_of(job) if self.progress_of is not None else None
+            if report is not None and report[0] > 0:
+                done, total = report
+                return elapsed * max(total - done, 0) / done
+            return max(job.work * self.seconds_per_unit(job) - elapsed, 0.0)
+        return job.work * self.seconds_per_unit(job) if key in self.waiting else 0.0
+
+    def chains(self) -> dict[str, float]:
+        """Each pending job's remaining cost plus the longest chain of its readers."""
+        chain: dict[str, float] = {}
+
+        def of(key: str) -> float:
+            if key not in chain:
+                downstream = [of(r) for r in self._readers[key] if r in self.waiting]
+                chain[key] = self.remaining_s(key) + max(downstream, default=0.0)
+            return chain[key]
+
+        for key in sorted(self.jobs, key=self._order.__getitem__, reverse=True):
+            if key in self.waiting or key in self.started:
+                of(key)  # readers come later in the graph: no deep recursion
+        return chain
+
+    def eta_s(self) -> float:
+        chains = self.chains()
+        if not chains:
+            return 0.0
+        work = sum(self.remaining_s(key) for key in chains)
+        return max(work / self.slots, max(chains.values()))
+
+    # -------------------------------------------------------------- running
+
+    def skip_blocked(self) -> list[GraphJob]:
+        """Take out (and return) every waiting job downstream of a failure."""
+        blocked = []
+        for key, job in list(self.waiting.items()):  # the graph's order: upstream first
+            if any(n in self.failed or n in self.skipped for n in job.needs):
+                self.skipped.add(key)
+                del self.waiting[key]
+                blocked.append(job)
+        return blocked
+
+    def next_jobs(self) -> list[GraphJob]:
+        """The ready jobs to start now, longest chain first, to fill the free slots."""
+        free = self.slots - len(self.started)
+        if free <= 0:
+            return []
+        ready = [job for job in self.waiting.values()
+                 if not any(n in self.waiting or n in self.started for n in job.needs)]
+        chains = self.chains()
+        ready.sort(key=lambda job: (-chains[job.key], self._order[job.key]))
+        return ready[:free]
+
+    def start(self, job: GraphJob) -> None:
+        del self.waiting[job.key]
+        self.started[job.key] = self.clock()
+
+    def end(self, job: GraphJob, error: str | None) -> None:
+        began = self.started.pop(job.key)
+        if error is not None:
+            self.failed[job.key] = error
+            return
+        self.finished.add(job.key)
+        seconds, units = self._measured.get(job.cost_group, (0.0, 0))
+        self._measured[job.cost_group] = (seconds + self.clock() - began, units + job.work)
+
+    def running_note(self) -> str:
+        """'label d/t' of each running job that reported its steps."""
+        parts = []
+        for key in self.started:
+            report = self.progress_of(self.jobs[key]) if self.progress_of is not None else None
+            if report is not None:
+                parts.append(f"{self.jobs[key].label} {report[0]}/{report[1]}")
+        return ", ".join(parts)
+
+
+def run_graph(jobs: Sequence[GraphJob], backend: Backend, function: Callable[[Any], Any],
+              progress: bool = True, label: str = "study", clock: Clock = time.monotonic,
+              progress_of: Callable[[Any], tuple[int, int] | None] | None = None,
+              stream: TextIO | None = None) -> dict[str, str]:
     """Run ``function(job)`` for every job once its ``needs`` (keys of other jobs in ``jobs``;
-    keys not in ``jobs`` count as finished) have finished. Returns {failed job key: message};
-    jobs downstream of a failure are skipped, not counted as failed."""
-    waiting = {job.key: job for job in jobs}
-    running: dict[Any, Any] = {}
-    failed: dict[str, str] = {}
-    skipped: set[str] = set()
+    keys not in ``jobs`` count as finished) have finished, at most ``backend.slots`` at a time,
+    longest remaining chain first (``Schedule``). Returns {failed job key: message}; jobs
+    downstream of a failure are skipped, not counted as failed. ``progress_of(job)``: the
+    (steps done, steps) a running job reported, for the line and the ETA."""
+    schedule = Schedule(jobs, getattr(backend, "slots", 1), clock, progress_of)
+    running: dict[Any, GraphJob] = {}
     per_stage = Counter(job.stage for job in jobs)
     finished_per_stage: Counter[str] = Counter()
 
     def note() -> str:
-        return " · ".join(f"{stage} {finished_per_stage[stage]}/{count}"
-                          for stage, count in per_stage.items())
+        counts = " · ".join(f"{stage} {finished_per_stage[stage]}/{count}"
+                            for stage, count in per_stage.items())
+        now = schedule.running_note()
+        return f"{now} | {counts}" if now else counts
 
-    with Progress(len(jobs), label, enabled=progress) as bar:
-        while waiting or running:
-            busy = {job.key for job in running.values()}
-            for key, job in list(waiting.items()):
-                if any(n in failed or n in skipped for n in job.needs):
-                    skipped.add(key)
-                    del waiting[key]
-                    bar.advance(note=note())
-                elif not any(n in waiting or n in busy for n in job.needs):
-                    running[backend.submit(function, job)] = job
-                    busy.add(key)
-                    del waiting[key]
+    with Progress(len(jobs), label, enabled=progress, clock=clock, stream=stream,
+                  remaining=schedule.eta_s) as bar:
+        while schedule.waiting or running:
+            for _ in schedule.skip_blocked():
+                bar.advance(note=note())
+            for job in schedule.next_jobs():
+                schedule.start(job)
+                running[backend.submit(function, job)] = job
             if not running:
                 break
-            for handle, error in backend.wait_any(list(running)):
+            ended = backend.wait_any(list(running), timeout=POLL_S if progress else None)
+            for handle, error in ended:
                 job = running.pop(handle)
-                if error is not None:
-                    failed[job.key] = error
+                schedule.end(job, error)
                 finished_per_stage[job.stage] += 1
                 bar.advance(note=note())
-    return failed
-
+            if not ended:
+                bar.refresh(note=note())
+    return schedule.failed

@@ -7,7 +7,8 @@ a graph of jobs:
     evaluate                                  (one job per method × scenario × seed)
 
 Each job runs in ``runs/<study>/<stage>/<label>-<hash>/``, where the hash covers everything that
-determines its result: the stage's settings, the resolved scenario, the seed and the hashes of
+determines its result: the stage's settings as its run resolves them (defaults included), the
+code's result version of the stage or method, the resolved scenario, the seed and the hashes of
 the jobs it reads. A job is finished when its ``done.json`` exists (written last); ``job.json``
 beside it records the config that made it. Re-running a study skips finished jobs, resumes an
 interrupted one from its checkpoints, and reruns only the jobs whose config (or whose upstream
@@ -57,11 +58,16 @@ from study.world.io import (
     write_text_atomic,
 )
 from study.world.metrics import METRIC_NAMES
+from study.world.progress import read_progress, reporting_to
 from study.world.registry import StageContext, get_method, get_stage, method_names, stages_for
 
 STUDY_PRESETS = ("smoke", "quick", "paper", "ladder")
 DATASET_STAGE = "dataset"  # the stage whose data the offline learners read (one per mixture)
 EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
+# Bump when a code change alters what an evaluation job writes for the same inputs (the
+# protocol in evaluate_method and study.world.evaluate); a method's own code has its
+# MethodSpec.result_version, a stage's its StageSpec.result_version (docs/design.md, "Job keys").
+EVALUATION_RESULT_VERSION = 1
 
 
 MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
@@ -240,6 +246,8 @@ class Job:
     context: StageContext | EvaluationContext
     spec: dict[str, Any] = field(compare=False)  # job.json: what determines the result
     mixture: str = ""  # the dataset mixture its data came from; '' for a job that reads none
+    work: int = 1  # its work units (steps, episodes): the ETA's and the scheduler's cost model
+    prior_s_per_unit: float = 1.0  # a unit's seconds before the study has measured its own
 
     @property
     def out_dir(self) -> Path:
@@ -248,6 +256,12 @@ class Job:
     @property
     def done(self) -> bool:
         return (self.out_dir / DONE_FILE).exists()
+
+    @property
+    def cost_group(self) -> str:
+        """The jobs whose work units cost alike: a stage's, or one method's evaluations."""
+        return f"evaluate {self.context.method}" if isinstance(
+            self.context, EvaluationContext) else self.stage
 
 
 def _digest(spec: dict[str, Any]) -> str:
@@ -291,7 +305,11 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                     settings = dict(config.stages.get(stage, {}))
                     if mixture is not None and stage == DATASET_STAGE:
                         settings["mixture"] = mixture
-                    spec = {"stage": stage, "settings": settings,
+                    # Resolved: the defaults the run fills in are in the key, so a changed
+                    # default reruns the job; the version, so a changed computation does.
+                    resolved = spec_.resolve_settings(settings)
+                    spec = {"stage": stage, "settings": resolved,
+                            "version": spec_.result_version,
                             "scenario": scenario_json, "scenario_source": scenario_name,
                             "seed": seed, "inputs": {n: j.key for n, j in upstream.items()}}
                     if spec_.uses_reward:  # the reward's source, not its name, decides
@@ -308,16 +326,19 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                     made[(stage, mixture)] = Job(
                         key, stage, f"{stage} / {where.replace('|', ' / ')} / seed {seed}",
                         tuple(j.key for j in upstream.values()), context, spec,
-                        (mixture or single_mixture) if stage in data_stages else "")
+                        (mixture or single_mixture) if stage in data_stages else "",
+                        spec_.work(resolved), spec_.prior_s_per_unit)
                     jobs.append(made[(stage, mixture)])
             for method in config.methods:
-                needs_names = get_method(method).needs
+                method_spec = get_method(method)
+                needs_names = method_spec.needs
                 reads_data = any(n in data_stages for n in needs_names)
                 for mixture in mixtures if reads_data else (None,):
                     needs = {name: made[(name, mixture if name in data_stages else None)]
                              for name in needs_names}
                     recorded = config.recorded_episodes if seed == config.seeds[0] else 0
                     spec = {"stage": "evaluate", "method": method, "scenario": scenario_json,
+                            "version": [EVALUATION_RESULT_VERSION, method_spec.result_version],
                             "scenario_source": scenario_name, "seed": seed,
                             "episodes": config.episodes, "recorded": recorded,
                             "inputs": {n: j.key for n, j in needs.items()}}
@@ -332,7 +353,9 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                     jobs.append(Job(key, "evaluate",
                                     f"evaluate {method} / {where.replace('|', ' / ')} / seed "
                                     f"{seed}", tuple(j.key for j in needs.values()), context,
-                                    spec, (mixture or single_mixture) if reads_data else ""))
+                                    spec, (mixture or single_mixture) if reads_data else "",
+                                    config.episodes + recorded,
+                                    method_spec.prior_s_per_episode))
     return jobs
 
 
@@ -402,10 +425,11 @@ def run_job(job: Job) -> float:
     write_text_atomic(job.out_dir / "job.json", json.dumps(job.spec, indent=2, default=str))
     start = time.perf_counter()
     try:
-        if isinstance(job.context, EvaluationContext):
-            evaluate_method(job.context)
-        else:
-            get_stage(job.stage).run(job.context)
+        with reporting_to(job.out_dir / PROGRESS_FILE):  # its steps, for the progress line
+            if isinstance(job.context, EvaluationContext):
+                evaluate_method(job.context)
+            else:
+                get_stage(job.stage).run(job.context)
     except KeyboardInterrupt:
         raise  # stopped, not failed (Ctrl-C): no error.txt, the job stays unfinished
     except BaseException:
@@ -417,10 +441,17 @@ def run_job(job: Job) -> float:
     (job.out_dir / "error.txt").unlink(missing_ok=True)
     write_text_atomic(job.out_dir / DONE_FILE, json.dumps({
         "wall_s": wall, "label": job.label, "finished": time.time(),
-        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE,))}, indent=1))
+        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE, PROGRESS_FILE))},
+        indent=1))
     return wall
 
 
+def job_progress(job: Job) -> tuple[int, int] | None:
+    """(steps done, steps) the running ``job`` last reported, or None."""
+    return read_progress(job.out_dir / PROGRESS_FILE)
+
+
+PROGRESS_FILE = "progress.json"  # a running job's steps (study.world.progress.reporting_to)
 DONE_FILE = "done.json"
 OUTPUTS_KEY = "outputs"  # done.json: {relative path: SHA-256} of every file the job wrote
 
@@ -545,7 +576,8 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
         manifest = write_manifest(config, jobs, runs_root)
         pending = [job for job in jobs if not job.done]
         failures = run_graph(pending, backend, run_job, progress=progress,
-                             label=f"study {config.name}") if pending else {}
+                             label=f"study {config.name}",
+                             progress_of=job_progress) if pending else {}
         if failures:
             first_key, message = next(iter(failures.items()))
             first = next(j for j in jobs if j.key == first_key)

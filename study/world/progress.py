@@ -1,19 +1,33 @@
-"""A small progress line with rate and ETA for long loops (stderr, one line, rewritten)."""
+"""A small progress line with rate and ETA for long loops (stderr, one line, rewritten), and
+the channel through which a study's job reports its steps to the study (``reporting_to``)."""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import sys
 import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import TextIO
+
+Clock = Callable[[], float]  # seconds, monotonic; injected so that tests need not wait
+LINE_WIDTH = 200  # characters of the line drawn (a terminal wraps what is longer)
+
+# Where every Progress of this process reports (done, total), set by ``reporting_to``.
+_report: Callable[[int, int], None] | None = None
 
 
 class Progress:
     """``with Progress(total, "evaluate") as bar: ... bar.advance()``."""
 
     def __init__(self, total: int, label: str, unit: str = "job", stream: TextIO | None = None,
-                 start_at: int = 0, enabled: bool = True):
+                 start_at: int = 0, enabled: bool = True, clock: Clock = time.perf_counter,
+                 remaining: Callable[[], float | None] | None = None):
         """``start_at``: work already done before this run (a resumed job); the rate and the
-        ETA count only what this run does. ``enabled=False`` draws nothing."""
+        ETA count only what this run does. ``enabled=False`` draws nothing. ``remaining``:
+        the seconds left, from a model of the work (the study's); without it the ETA
+        extrapolates the rate of ``unit``s."""
         self.enabled = enabled
         self.total = max(total, 1)
         self.label = label
@@ -21,8 +35,10 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.done = start_at
         self._start_at = start_at
-        self.start = time.perf_counter()
-        self._last_draw = 0.0
+        self._clock = clock
+        self._remaining = remaining
+        self.start = clock()
+        self._last_draw = -float("inf")
 
     def __enter__(self) -> Progress:
         self._draw(force=True)
@@ -37,22 +53,75 @@ class Progress:
 
     def advance(self, n: int = 1, note: str = "") -> None:
         self.done += n
+        if _report is not None:
+            _report(self.done, self.total)
         self._draw(note=note)
+
+    def refresh(self, note: str = "") -> None:
+        """Draw the line again (at most five times a second) without advancing."""
+        self._draw(note=note)
+
+    def line(self, note: str = "") -> str:
+        """The line as it would be drawn now."""
+        elapsed = self._clock() - self.start
+        rate = (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
+        if self._remaining is not None:
+            left = self._remaining()
+            speed = ""
+        else:
+            left = (self.total - self.done) / rate if rate > 0 else None
+            speed = f", {rate:6.2f} {self.unit}/s"
+        eta = "    ?" if left is None else f"{left:5.0f}s"
+        text = (f"{self.label}: {self.done}/{self.total} {self.unit}s "
+                f"[{elapsed:5.0f}s elapsed{speed}, ETA {eta}] {note}")
+        return text[:LINE_WIDTH]
 
     def _draw(self, force: bool = False, note: str = "") -> None:
         if not self.enabled:
             return
-        now = time.perf_counter()
+        now = self._clock()
         if not force and now - self._last_draw < 0.2 and self.done < self.total:
             return
         self._last_draw = now
-        elapsed = now - self.start
-        rate = (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
-        remaining = (self.total - self.done) / rate if rate > 0 else float("nan")
-        eta = f"{remaining:5.0f}s" if remaining == remaining else "    ?"
-        line = (
-            f"\r{self.label}: {self.done}/{self.total} {self.unit}s "
-            f"[{elapsed:5.0f}s elapsed, {rate:6.2f} {self.unit}/s, ETA {eta}] {note}"
-        )
-        self.stream.write(line[:160])
+        self.stream.write("\r" + self.line(note))
         self.stream.flush()
+
+
+@contextlib.contextmanager
+def reporting_to(path: Path, every_s: float = 1.0,
+                 clock: Clock = time.monotonic) -> Iterator[None]:
+    """While inside, every ``Progress`` of this process (a trainer's steps) writes
+    ``{"done": d, "total": t}`` to ``path`` — at most once per ``every_s`` and at its last
+    step — for the study's progress line; the file is removed on leaving. Writing is best
+    effort: a job never fails for its progress report (``read_progress`` skips a torn one)."""
+    global _report
+    path = Path(path)
+    last = -float("inf")
+
+    def report(done: int, total: int) -> None:
+        nonlocal last
+        now = clock()
+        if now - last < every_s and done < total:
+            return
+        last = now
+        with contextlib.suppress(OSError):
+            path.write_text(json.dumps({"done": done, "total": total}), encoding="utf-8")
+
+    previous, _report = _report, report
+    try:
+        yield
+    finally:
+        _report = previous
+        with contextlib.suppress(OSError):
+            path.unlink(missing_ok=True)
+
+
+def read_progress(path: Path) -> tuple[int, int] | None:
+    """(steps done, steps in all) that a job reported to ``path``, or None: no report yet, or
+    one being written."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        done, total = int(data["done"]), int(data["total"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return (done, total) if total > 0 else None

@@ -55,6 +55,12 @@ class MethodSpec:
     # Raises ValueError (one line) for a scenario the method cannot run in, e.g. one too large
     # for it; called when a study or a run is checked, before any work starts.
     check_scenario: Callable[[ScenarioConfig], None] | None = None
+    # Bumped by a developer when a code change alters the method's results for the same
+    # inputs: its evaluation jobs then get new keys and run again (docs/design.md, "Job keys").
+    result_version: int = 1
+    # The ETA's and the scheduler's guess of one evaluation episode's cost, in seconds, until
+    # the study has measured its own (docs/design.md, "The ETA").
+    prior_s_per_episode: float = 0.5
 
     def check(self, config: ScenarioConfig) -> None:
         """``ValueError`` with one line if this method cannot run in ``config``."""
@@ -98,6 +104,18 @@ class StageSpec:
     check_settings: Callable[[dict[str, Any]], None] = field(default=lambda settings: None)
     description: str = ""
     uses_reward: bool = False  # trains or records with the study's designed reward
+    # The settings exactly as the run resolves them, defaults included (its config model's
+    # validated dump): the study hashes these into the job's key, so that a changed default
+    # reruns the job. Called with checked settings.
+    resolve_settings: Callable[[dict[str, Any]], dict[str, Any]] = field(
+        default=lambda settings: dict(settings))
+    # Bumped by a developer when a code change alters what the stage produces for the same
+    # settings: its jobs and everything downstream get new keys (docs/design.md, "Job keys").
+    result_version: int = 1
+    # The cost model of the ETA and the scheduler: a job's work units (steps, episodes) from
+    # its resolved settings, and a unit's seconds until the study has measured its own.
+    work: Callable[[dict[str, Any]], int] = field(default=lambda settings: 1)
+    prior_s_per_unit: float = 1.0
 
 
 _METHODS: dict[str, MethodSpec] = {}

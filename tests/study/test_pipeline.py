@@ -3,6 +3,8 @@ and the report it writes from the runs alone."""
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import dataclasses
 import json
 import math
@@ -181,6 +183,77 @@ def test_changing_one_stage_changes_only_its_keys_and_downstream(tmp_path):
     assert different == {"maicql / calm / seed 0", "evaluate MAICQL / calm / seed 0"}
 
 
+@contextlib.contextmanager
+def changed_default(model, name: str, value, *containers):
+    """``model``'s field ``name`` with another default, as if the code's default changed;
+    ``containers``: the models that hold ``model`` (their validators are rebuilt too)."""
+    original = model.model_fields[name]
+    field = copy.copy(original)
+    field.default = value
+
+    def rebuild() -> None:
+        for each in (model, *containers):
+            each.model_rebuild(force=True)
+
+    model.model_fields[name] = field
+    rebuild()
+    try:
+        yield
+    finally:
+        model.model_fields[name] = original
+        rebuild()
+
+
+def _keys(config, root) -> dict[str, str]:
+    return {j.label: j.key for j in build_jobs(config, root)}
+
+
+def test_a_changed_default_changes_the_keys_of_the_jobs_that_read_it_and_only_them(tmp_path):
+    from rl.config import ExpertConfig, SACConfig
+    from rl.iql import IQLConfig
+    from rl.offline import OfflineConfig
+
+    base = _keys(tiny_study(), tmp_path)
+    with changed_default(OfflineConfig, "actor_lr", 2e-4):  # MAICQL's, not named in TINY
+        changed = _keys(tiny_study(), tmp_path)
+    assert {k for k in base if base[k] != changed[k]} == {"maicql / calm / seed 0",
+                                                          "evaluate MAICQL / calm / seed 0"}
+    # The expert's: everything downstream of it.
+    with changed_default(SACConfig, "tau", 0.01, ExpertConfig):
+        changed = _keys(tiny_study(), tmp_path)
+    assert {k for k in base if base[k] != changed[k]} == {
+        "expert / calm / seed 0", "dataset / calm / seed 0", "maicql / calm / seed 0",
+        "bc / calm / seed 0", "evaluate MAICQL / calm / seed 0",
+        "evaluate MAISAC / calm / seed 0", "evaluate BC / calm / seed 0"}
+    with changed_default(IQLConfig, "actor_lr", 1e-3):  # a learner the study does not run
+        assert _keys(tiny_study(), tmp_path) == base
+
+
+def test_a_result_version_changes_the_keys_of_its_jobs_and_downstream(tmp_path, monkeypatch):
+    base = _keys(tiny_study(), tmp_path)
+    bc = registry.get_stage("bc")
+    monkeypatch.setitem(registry._STAGES, "bc", dataclasses.replace(bc, result_version=2))
+    changed = _keys(tiny_study(), tmp_path)
+    assert {k for k in base if base[k] != changed[k]} == {"bc / calm / seed 0",
+                                                          "evaluate BC / calm / seed 0"}
+    monkeypatch.setitem(registry._STAGES, "bc", bc)
+    greedy = registry.get_method("greedy controller")
+    monkeypatch.setitem(registry._METHODS, "greedy controller",
+                        dataclasses.replace(greedy, result_version=2))
+    changed = _keys(tiny_study(), tmp_path)
+    assert {k for k in base if base[k] != changed[k]} == {
+        "evaluate greedy controller / calm / seed 0"}
+
+
+def test_a_changed_scenario_default_changes_every_key_of_that_scenario(tmp_path):
+    from study.world.config import NodeConfig, ScenarioConfig
+
+    base = _keys(tiny_study(), tmp_path)
+    with changed_default(ScenarioConfig, "nodes", NodeConfig(repair_time_s=7.0)):
+        changed = _keys(tiny_study(), tmp_path)
+    assert all(base[k] != changed[k] for k in base)
+
+
 def test_only_the_first_seed_records(tmp_path):
     jobs = build_jobs(tiny_study(seeds=(0, 1)), tmp_path)
     recorded = {(j.context.method, j.context.seed): j.context.recorded
@@ -221,6 +294,22 @@ def test_changing_one_method_reruns_only_what_depends_on_it(finished, tmp_path):
     assert {name.split("-")[0] for name in new} == {"calm", "bc"}  # bc stage + "bc-calm-..."
     assert len(new) == 2
     assert all(after[k] == before[k] for k in before)  # nothing finished was redone
+
+
+def test_a_changed_default_reruns_the_affected_jobs_and_only_them(finished, tmp_path):
+    from rl.offline import OfflineConfig
+
+    config, root, _ = finished
+    runs = tmp_path / "runs"
+    shutil.copytree(root / "runs", runs)
+    before = done_times(runs)
+    with changed_default(OfflineConfig, "actor_lr", 2e-4):
+        run_study(config, runs, tmp_path / "reports", executor="serial", progress=False)
+        rerun = {j.key: j.label for j in build_jobs(config, runs)}
+    after = done_times(runs)
+    assert sorted(rerun[k] for k in set(after) - set(before)) == [
+        "evaluate MAICQL / calm / seed 0", "maicql / calm / seed 0"]
+    assert all(after[k] == before[k] for k in before)  # nothing else was redone
 
 
 def test_a_failed_stage_keeps_finished_work_and_names_itself(tmp_path, monkeypatch):
