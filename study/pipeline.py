@@ -369,7 +369,8 @@ def _designed_reward_digest(name: str) -> str:
 
     if name == DEFAULT_DESIGNED_REWARD:
         # The simulator's own reward. "seed" is what this returned when the paper's reward was
-        # called that; keeping it keeps the keys of every finished job that used the default.
+        # called that (a name, not a digest: the simulator's code is versioned by the stages'
+        # result versions).
         return "seed"
     return get_designed_reward(name).sha256
 
