@@ -107,6 +107,19 @@ def test_net_profit_steps_pays_eq_10_as_it_accrues_plus_r3_and_r4():
     assert (rollout.terms["collision"] != 0).any() and rollout.state["new_collisions"].any()
 
 
+@pytest.mark.parametrize("factor", [5, 10, 15, 20])
+def test_the_thrifty_rewards_price_only_the_energy_higher(factor):
+    """net-profit-steps-energyK differs from net-profit-steps by (K − 1) × 10·ω per kJ alone."""
+    state = small_state()
+    state["energy_j"] = np.linspace(0.0, 500.0, state["energy_j"].size).reshape(
+        state["energy_j"].shape)
+    base = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    thrifty = run_trusted(get_designed_reward(f"net-profit-steps-energy{factor}").source)(state)
+    np.testing.assert_allclose(thrifty - base,
+                               -(factor - 1) * 10.0 * 0.1 * state["energy_j"] / 1000.0,
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():
     state = small_state()
     state["repair_rate_previous"] = np.full_like(state["repair_rate"], 0.5)

@@ -223,6 +223,20 @@ register_designed_reward(DesignedReward(
     trusted=True,
 ))
 
+# The same with energy priced K times Eq. 10's ω in training, K in THRIFT_FACTORS. Under the
+# discount (γ = 0.995) and the approach shaping, which both pay for arriving sooner, the expert
+# trained at Eq. 10's own price flies at full speed; a dearer energy slows it down, at the risk
+# of repairs missed by the time limit (docs/model.md, "Thrift", measures each K).
+THRIFT_FACTORS = (5, 10, 15, 20)
+for _factor in THRIFT_FACTORS:
+    register_designed_reward(DesignedReward(
+        name=f"{NET_PROFIT_STEPS_REWARD}-energy{_factor}",
+        source=net_profit_steps_source(_PROFIT.omega_per_kj * _factor),
+        description=f"{NET_PROFIT_STEPS_REWARD} with energy priced {_factor}× Eq. 10's ω",
+        origin="built-in: the paper's Eq. 10 with a dearer energy, measured (docs/model.md)",
+        trusted=True,
+    ))
+
 
 def __getattr__(name: str) -> str:
     if name == "SEED_REWARD_SOURCE":  # the name before "seed" meant only random seeds
@@ -230,11 +244,3 @@ def __getattr__(name: str) -> str:
                       stacklevel=2)
         return PAPER_REWARD_SOURCE
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-# EXPERIMENT (issue 21): energy priced k times Eq. 10's ω in training.
-for _k in (3, 5, 10, 15, 20):
-    register_designed_reward(DesignedReward(
-        name=f"net-profit-steps-energy{_k}",
-        source=net_profit_steps_source(_PROFIT.omega_per_kj * _k),
-        description=f"net-profit-steps with energy priced {_k}× Eq. 10's ω",
-        origin="built-in: experiment", trusted=True))
