@@ -40,6 +40,7 @@ from pydantic import Field
 
 from rl.cli_options import add_options, given
 from rl.config import MAX_SEED, ExpertConfig, Integer, Number, SACConfig, read_json_object
+from rl.device import Device, device_field, resolve_device
 from study.world.config import ConfigError, StrictModel, parse_override
 from study.world.interrupts import INTERRUPTED, exit_process, interrupted_line, interruptible
 
@@ -52,7 +53,7 @@ MAX_EPISODES = 100_000  # collect and gym-expert hold every episode in memory
 # The options that are a model's fields (rl.cli_options): an ExpertConfig's and its
 # SACConfig's (train-expert and train-gail), an OfflineConfig's (train-offline, all of them).
 EXPERT_OPTIONS = ("scenario", "steps", "seed", "n_worlds", "checkpoint_every", "eval_episodes",
-                  "warmup")
+                  "warmup", "device")
 SHAPING_OPTIONS = ("reward_scale", "approach_shaping")  # train-expert's alone
 SAC_OPTIONS = ("learning_starts", "batch_size", "buffer_size", "gradient_steps", "hidden",
                "learning_rate", "gamma")
@@ -73,6 +74,7 @@ class GymExpertOptions(StrictModel):
     action_noise: Number = Field(0.0, ge=0, le=10, description="noisy data: the deterministic "
                                  "expert plus Gaussian noise, this × the action half-range (0: "
                                  "the expert's sampled actions)")
+    device: Device = device_field()
 
 
 class _Failed(Exception):
@@ -307,6 +309,7 @@ def _expert_config(args: argparse.Namespace, command: str,
                                 overrides=dict(parse_override(item) for item in args.set),
                                 sac=given(args, SAC_OPTIONS))
     load_scenario(config.scenario, **config.overrides)
+    resolve_device(config.device, "--device")  # a GPU this machine lacks: refused now
     return config
 
 
@@ -319,7 +322,8 @@ def _train_expert(args: argparse.Namespace) -> int:
             if not (out / "config.json").exists():
                 raise ConfigError(f"{out}: no run to resume (no config.json)")
             _check_resumable(out, args.steps)
-            expert = MAISACTrainer.resume(out, args.steps).train(progress=not args.quiet)
+            expert = MAISACTrainer.resume(out, args.steps, args.device).train(
+                progress=not args.quiet)
         else:
             if (out / "checkpoints" / "latest").exists():
                 raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
@@ -342,7 +346,7 @@ def _train_gail(args: argparse.Namespace) -> int:
                     raise ConfigError(f"{out}: no GAIL run to resume (no gail.json)")
                 read_gail_config(out / "gail.json")
                 _check_resumable(out, args.steps)
-                trainer = GAILTrainer.resume(out, args.steps)
+                trainer = GAILTrainer.resume(out, args.steps, args.device)
             else:
                 if args.dataset is None:
                     raise ConfigError("--dataset FILE is required (the expert demonstrations)")
@@ -420,6 +424,8 @@ def _train_offline(args: argparse.Namespace) -> int:
             if not (out / "config.json").exists():
                 raise ConfigError(f"{out}: no run to resume (no config.json)")
             config, where = _resumed_offline(out, args.steps)
+            if args.device is not None:  # where it runs, not what it learns
+                config = config.replace(device=args.device)
         else:
             settings = given(args, (f for f in OfflineConfig.model_fields if f not in RUN_RECORD))
             config = OfflineConfig(**settings)
@@ -444,6 +450,7 @@ def _train_offline(args: argparse.Namespace) -> int:
                 raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
             where = {"dataset": args.dataset, "minari_dataset": args.minari_dataset,
                      "eval_env": args.eval_env, "scenario": args.scenario}
+        resolve_device(config.device, "--device")
         try:
             trainer = build(config, out, **where)
         except OfflineDataError as err:
@@ -467,9 +474,11 @@ def _gym_expert(args: argparse.Namespace) -> int:
 
     with _owned_out(args.out, "gym-expert") as out:
         options = GymExpertOptions(**given(args, GymExpertOptions.model_fields))
+        device = resolve_device(options.device, "--device")
         try:  # checks the environment and the Minari id before any training
             summary = make_gym_expert(args.env, options.steps, options.episodes, args.minari_id,
-                                      out, seed=options.seed, action_noise=options.action_noise)
+                                      out, seed=options.seed, action_noise=options.action_noise,
+                                      device=device)
         except DatasetError as err:
             raise ConfigError(str(err)) from None
         print(json.dumps(summary, indent=2))

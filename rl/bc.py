@@ -25,11 +25,12 @@ class BCConfig(ConfigModel):
 
 class BC:
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
-                 config: BCConfig | None = None) -> None:
+                 config: BCConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or BCConfig()
         self.n_agents = n_agents
+        self.device = torch.device(device)
         self.actor = TanhGaussianActor(n_agents, obs_dim, act_dim, config.hidden,
-                                       agent_generators(seeds))
+                                       agent_generators(seeds)).to(self.device)
         self.optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate)
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:

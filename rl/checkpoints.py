@@ -34,6 +34,7 @@ class Trainer(Protocol):
     core: NodeRepairCore
     observations: np.ndarray
     n_auvs: int
+    device: str  # resolved (rl.device)
     steps_done: int
     episodes_done: int
     curve: list[dict[str, float]]
@@ -56,6 +57,8 @@ class Trainer(Protocol):
 
 def step_name(steps: int) -> str:
     return f"step_{steps:010d}"
+
+CUDA_RNG_FILE = "torch_cuda_rng.pt"  # a run on a GPU only
 
 
 def latest(folder: Path) -> Path | None:
@@ -85,6 +88,8 @@ def _write_checkpoint(trainer: Trainer, tmp: Path) -> None:
     np.savez(tmp / "worlds.npz", observations=trainer.observations,
              **{name: getattr(trainer.core.state, name) for name in WorldArrays._fields})
     torch.save(torch.get_rng_state(), tmp / "torch_rng.pt")
+    if trainer.device.startswith("cuda"):  # SB3 draws its actions' noise on the device
+        torch.save(torch.cuda.get_rng_state(trainer.device), tmp / CUDA_RNG_FILE)
     numpy_state = np.random.get_state()
     python_state = random.getstate()
     trainer_state = {
@@ -114,7 +119,8 @@ def restore(trainer: Trainer, checkpoint: Path) -> None:
     trainer.models = []
     for j in range(trainer.n_auvs):
         model = sb3_adapter.load_sac(checkpoint / f"agent{j}.zip", env=env,
-                                     custom_objects=trainer.sac_kwargs(j))
+                                     custom_objects=trainer.sac_kwargs(j),
+                                     device=trainer.device)
         model.load_replay_buffer(checkpoint / f"agent{j}_buffer.pkl")
         trainer.prepare_model(model, j, fresh=False, resumed_at=state["steps_done"])
         trainer.models.append(model)
@@ -135,3 +141,5 @@ def restore(trainer: Trainer, checkpoint: Path) -> None:
     trainer.load_extra(checkpoint)
     # Last: loading the models above re-seeded the global generators.
     torch.set_rng_state(torch.load(checkpoint / "torch_rng.pt"))
+    if trainer.device.startswith("cuda") and (checkpoint / CUDA_RNG_FILE).exists():
+        torch.cuda.set_rng_state(torch.load(checkpoint / CUDA_RNG_FILE), trainer.device)

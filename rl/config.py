@@ -25,10 +25,16 @@ import annotated_types
 from pydantic import Field, StrictFloat, StrictInt, ValidationError
 from pydantic.fields import FieldInfo
 
-from study.world.config import ConfigError, StrictModel, field_range, validation_error_line
+from rl.device import Device, device_field
+from study.world.config import (
+    MAX_AUVS,
+    ConfigError,
+    StrictModel,
+    field_range,
+    validation_error_line,
+)
 
 MAX_SEED = 2**31 - 1  # every command's --seed is in 0..MAX_SEED
-MAX_AUVS = 10  # study.world.config's bound on n_auvs
 # SB3 seeds AUV j's SAC with seed·1000 + j, and NumPy's global generator takes seeds below 2^32.
 MAX_EXPERT_SEED = (2**32 - MAX_AUVS) // 1000
 MAX_LAYER_WIDTH = 4096
@@ -173,7 +179,8 @@ def allowed_values(model: type[StrictModel], name: str, command_line: bool = Fal
                     f"e.g. {example})")
         words = f"a list of {longest} or fewer {_integers(item, plural=True)}"
     elif kind == "text":
-        words = "a string"
+        extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+        words = str(extra.get("allowed", "a string"))
     else:
         words = f"a valid {name}"
     return f"{words} or null" if optional and not command_line else words
@@ -293,6 +300,7 @@ class ExpertConfig(StrictModel):
         "γΦ(s') − Φ(s) with Φ = −this × the distance (m) to the AUV's target (0: off); it "
         "leaves the optimal policy unchanged (curves and evaluations keep the true rewards)")
     sac: SACConfig = Field(default_factory=SACConfig)
+    device: Device = device_field()
 
 
 def load_expert_config(source: str = "expert config", **fields: Any) -> ExpertConfig:

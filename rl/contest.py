@@ -33,6 +33,15 @@ _STUDY_OWNED = ("scenario", "seed", "overrides")
 DATASET_FILE = "dataset.npz"
 
 
+def _check_device(stage: str, device: str) -> None:
+    """A GPU named outright must be one this machine has (``auto`` and ``cpu`` always run;
+    torch is imported only for a named GPU)."""
+    if device not in ("auto", "cpu"):
+        from rl.device import resolve_device
+
+        resolve_device(device, f"stages.{stage}.device")
+
+
 def _refuse_study_owned(stage: str, settings: Mapping[str, Any]) -> None:
     owned = [key for key in _STUDY_OWNED if key in settings]
     if owned:
@@ -48,8 +57,10 @@ def _expert_config(stage: str, settings: Mapping[str, Any], scenario: str = "cal
     from rl.config import load_expert_config
 
     _refuse_study_owned(stage, settings)
-    return load_expert_config(f"stages.{stage}", scenario=scenario,
-                              overrides=dict(overrides or {}), seed=seed, **settings)
+    config = load_expert_config(f"stages.{stage}", scenario=scenario,
+                                overrides=dict(overrides or {}), seed=seed, **settings)
+    _check_device(stage, config.device)
+    return config
 
 
 def check_expert_settings(settings: dict[str, Any]) -> None:
@@ -61,7 +72,8 @@ def train_expert(context: StageContext) -> None:
 
     out, hook = context.out_dir, relabel_hook(context.reward, context.scenario)
     if (out / "checkpoints" / "latest").exists():  # an interrupted run: continue it
-        trainer = MAISACTrainer.resume(out)
+        # The stage's device, resolved again: the study may resume on another machine.
+        trainer = MAISACTrainer.resume(out, device=context.settings.get("device", "auto"))
         trainer.reward_relabel = hook  # hooks are not checkpointed
         trainer.train(progress=False)
         return
@@ -115,8 +127,10 @@ def _offline_config(stage: str, settings: Mapping[str, Any], seed: int = 0):
     if unknown:
         raise ConfigError(f"stages.{stage}.{unknown[0]}: unknown setting (known: "
                           f"{', '.join(known)})")
-    return check_settings(OfflineConfig, {"algo": stage, "seed": seed, **settings},
-                          f"stages.{stage}", prefix=f"stages.{stage}.")
+    config = check_settings(OfflineConfig, {"algo": stage, "seed": seed, **settings},
+                            f"stages.{stage}", prefix=f"stages.{stage}.")
+    _check_device(stage, config.device)
+    return config
 
 
 def check_offline_settings(settings: dict[str, Any], stage: str) -> None:
@@ -171,7 +185,8 @@ def train_gail(context: StageContext) -> None:
 
     out = context.out_dir
     if (out / "checkpoints" / "latest").exists():
-        GAILTrainer.resume(out).train(progress=False)
+        GAILTrainer.resume(out, device=context.settings.get("device", "auto")).train(
+            progress=False)
         return
     config = _expert_config("gail", context.settings, context.scenario_source,
                             context.overrides, context.seed)

@@ -33,6 +33,7 @@ from rl.config import (
     hidden_field,
     read_json_object,
 )
+from rl.device import resolve_device
 from rl.maisac import MAISACTrainer
 from rl.networks import BatchedMLP, agent_generators, optimiser_step
 from rl.sb3_adapter import RelabelledReplayBuffer, filled_rows
@@ -46,8 +47,10 @@ class Discriminator:
     """D_j(s, a) for every agent, batched; ``update`` is one step of L_D."""
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
-                 seeds: list[int], learning_rate: float) -> None:
-        self.net = BatchedMLP(n_agents, [obs_dim + act_dim, *hidden, 1], agent_generators(seeds))
+                 seeds: list[int], learning_rate: float, device: str = "cpu") -> None:
+        # Initialised on the CPU (the agents' generators are CPU ones), then moved.
+        self.net = BatchedMLP(n_agents, [obs_dim + act_dim, *hidden, 1],
+                              agent_generators(seeds)).to(device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=learning_rate)
 
     def logits(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -116,7 +119,9 @@ class GAILTrainer(MAISACTrainer):
                 raise FileNotFoundError(f"{out_dir}: no gail.json (which dataset?)")
             gail = read_gail_config(saved)
         self.gail = gail
-        self._expert = self._load_expert(Path(gail.dataset))
+        device = resolve_device(config.device)
+        self._expert = {key: value.to(device)
+                        for key, value in self._load_expert(Path(gail.dataset)).items()}
         n_agents, _, obs_dim = self._expert["observations"].shape
         act_dim = self._expert["actions"].shape[2]
         # Checked before MAISACTrainer.__init__, which starts the TensorBoard logs.
@@ -128,7 +133,8 @@ class GAILTrainer(MAISACTrainer):
                              f"scenario {scenario.n_auvs} AUVs with {scenario_dim}")
         self.discriminator = Discriminator(n_agents, obs_dim, act_dim, gail.hidden,
                                            [seeding.discriminator_seed(config.seed, j)
-                                            for j in range(n_agents)], gail.learning_rate)
+                                            for j in range(n_agents)], gail.learning_rate,
+                                           device)
         self._disc_batches = torch.Generator().manual_seed(
             seeding.discriminator_batch_seed(config.seed))
         super().__init__(config, out_dir)  # attaches the rewards (models_ready)
@@ -165,7 +171,8 @@ class GAILTrainer(MAISACTrainer):
 
     def _update_discriminator(self) -> dict[str, float]:
         size = self._expert["observations"].shape[1]
-        index = torch.randint(size, (self.gail.batch_size,), generator=self._disc_batches)
+        index = torch.randint(size, (self.gail.batch_size,),
+                              generator=self._disc_batches).to(self.device)
         generated_obs, generated_act = [], []
         for model in self.models:
             upper = filled_rows(model.replay_buffer)
@@ -178,8 +185,8 @@ class GAILTrainer(MAISACTrainer):
                 model.replay_buffer.actions[rows.numpy(), cols.numpy()]))
         batch = {"expert_observations": self._expert["observations"][:, index],
                  "expert_actions": self._expert["actions"][:, index],
-                 "observations": torch.stack(generated_obs).float(),
-                 "actions": torch.stack(generated_act).float()}
+                 "observations": torch.stack(generated_obs).float().to(self.device),
+                 "actions": torch.stack(generated_act).float().to(self.device)}
         stats = self.discriminator.update(batch)
         for model in self.models:
             for key, value in stats.items():
@@ -191,6 +198,8 @@ class GAILTrainer(MAISACTrainer):
                     "batches": self._disc_batches.get_state()}, folder / "discriminator.pt")
 
     def load_extra(self, folder: Path) -> None:
-        state = torch.load(folder / "discriminator.pt", weights_only=False)
+        # On the CPU: the batch generator's state is a CPU tensor; load_state_dict moves the
+        # weights to the discriminator's device.
+        state = torch.load(folder / "discriminator.pt", weights_only=False, map_location="cpu")
         self.discriminator.load_state_dict(state["discriminator"])
         self._disc_batches.set_state(state["batches"])

@@ -73,11 +73,12 @@ def check_gym_env(env_id: str) -> gymnasium.Env:
 
 
 def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out_dir: Path,
-                    seed: int = 0, action_noise: float = 0.0) -> dict[str, Any]:
+                    seed: int = 0, action_noise: float = 0.0, device: str = "cpu"
+                    ) -> dict[str, Any]:
     """Train, roll out, write the Minari dataset, then ``out_dir``'s ``expert.zip`` and
     ``expert.json``. The environment and the dataset id are checked before any training; if
     writing the dataset fails, what was written of it is removed and ``out_dir`` is not
-    touched."""
+    touched. ``device``: a resolved torch device (``rl.device``), recorded in the summary."""
     import minari
     from minari.data_collector import EpisodeBuffer
     from stable_baselines3 import SAC
@@ -87,7 +88,7 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
     out_dir = Path(out_dir)
     check_new_minari_ids([dataset_id])
     env = check_gym_env(env_id)
-    model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
+    model = SAC("MlpPolicy", env, seed=seed, device=device, verbose=0)
     model.learn(steps, progress_bar=False)
     space = env.action_space
     half_range = (space.high - space.low) / 2.0
@@ -129,7 +130,7 @@ def make_gym_expert(env_id: str, steps: int, episodes: int, dataset_id: str, out
     with atomic_file(out_dir / "expert.zip", "wb") as handle:
         model.save(handle)
     summary = {"env": env_id, "dataset_id": dataset_id, "expert_steps": steps,
-               "episodes": episodes, "action_noise": action_noise,
+               "episodes": episodes, "action_noise": action_noise, "device": device,
                "expert_return": expert_return,
                "random_return": random_return, "reference_episodes": reference_episodes}
     write_text_atomic(out_dir / "expert.json", json.dumps(summary, indent=2))

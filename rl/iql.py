@@ -40,7 +40,7 @@ import torch
 from pydantic import Field
 
 from rl.config import CriticConfig, Number, Precision, precision_field
-from rl.networks import BatchedMLP, actor_and_twin_critics
+from rl.networks import BatchedMLP, actor_and_twin_critics, bf16_autocast
 
 
 class IQLConfig(CriticConfig):
@@ -71,12 +71,13 @@ def advantage_weights(advantage: torch.Tensor, temperature: float,
 
 class IQL:
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
-                 config: IQLConfig | None = None) -> None:
+                 config: IQLConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or IQLConfig()
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
+        self.device = torch.device(device)
         self.actor, self.critic, self.critic_target, init = actor_and_twin_critics(
-            n_agents, obs_dim, act_dim, config.hidden, seeds)
-        self.value = BatchedMLP(n_agents, [obs_dim, *config.hidden, 1], init)
+            n_agents, obs_dim, act_dim, config.hidden, seeds, self.device)
+        self.value = BatchedMLP(n_agents, [obs_dim, *config.hidden, 1], init).to(self.device)
         # The actor's log-std head is never used (the policy is tanh μ(s)); Adam skips it.
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
                                                 fused=True)
@@ -100,7 +101,7 @@ class IQL:
         # One autocast region: each weight is cast to bf16 once. V is first used with
         # gradients, so that the cast it caches carries them (a cast cached under no_grad
         # would not); the target critics are separate weights without gradients.
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16"):
+        with bf16_autocast(self.device, cfg.precision == "bf16"):
             v = self.value(obs).squeeze(-1).float()  # [N, B]
             with torch.no_grad():
                 q_target = torch.min(*self.critic_target(obs, act)).float()

@@ -33,7 +33,7 @@ import torch
 from pydantic import Field
 
 from rl.config import CriticConfig, Integer, Number, Precision, precision_field
-from rl.networks import actor_and_twin_critics, optimiser_step
+from rl.networks import actor_and_twin_critics, bf16_autocast, draws_on, optimiser_step
 
 
 class MAICQLConfig(CriticConfig):
@@ -65,13 +65,14 @@ class MAICQLConfig(CriticConfig):
 
 class MAICQL:
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
-                 config: MAICQLConfig | None = None) -> None:
+                 config: MAICQLConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or MAICQLConfig()
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
+        self.device = torch.device(device)
         self.actor, self.critic, self.critic_target, init = actor_and_twin_critics(
-            n_agents, obs_dim, act_dim, config.hidden, seeds)
+            n_agents, obs_dim, act_dim, config.hidden, seeds, self.device)
         self.log_alpha = torch.full((n_agents, 1), math.log(config.initial_alpha),
-                                    requires_grad=True)
+                                    requires_grad=True, device=self.device)
         self.target_entropy = -float(act_dim)
         # fused: one kernel per step for all of an optimiser's weights (0.12 ms, not 0.40)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr,
@@ -80,7 +81,7 @@ class MAICQL:
                                                  lr=config.critic_lr, fused=True)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr, fused=True)
         # α' of the Lagrangian variant (unused with a fixed conservative weight).
-        self.log_alpha_prime = torch.zeros(n_agents, requires_grad=True)
+        self.log_alpha_prime = torch.zeros(n_agents, requires_grad=True, device=self.device)
         self.alpha_prime_optimizer = torch.optim.Adam([self.log_alpha_prime],
                                                       lr=config.critic_lr, fused=True)
         # Each agent's own stream for the noise of its samples (after initialisation).
@@ -90,10 +91,11 @@ class MAICQL:
 
     def _normal(self, *shape: int) -> torch.Tensor:
         """Standard-normal draws [N, *shape], agent j's from agent j's generator."""
-        return torch.stack([torch.randn(*shape, generator=g) for g in self.generators])
+        return draws_on(self.device, *(torch.randn(*shape, generator=g) for g in self.generators))
 
     def _uniform(self, *shape: int) -> torch.Tensor:
-        return torch.stack([torch.rand(*shape, generator=g) * 2 - 1 for g in self.generators])
+        return draws_on(self.device,
+                        *(torch.rand(*shape, generator=g) * 2 - 1 for g in self.generators))
 
     def _sample_repeated(self, obs: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
         """K policy samples per state: actions [N, B·K, A], log π [N, B·K]."""
@@ -134,8 +136,7 @@ class MAICQL:
         }
 
     def _autocast(self) -> torch.autocast:
-        return torch.autocast("cpu", dtype=torch.bfloat16,
-                              enabled=self.config.precision == "bf16")
+        return bf16_autocast(self.device, self.config.precision == "bf16")
 
     def _critic_loss(self, batch: dict[str, torch.Tensor], alpha: torch.Tensor,
                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

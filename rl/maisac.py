@@ -43,6 +43,7 @@ from gymnasium import spaces
 
 from rl import checkpoints, sb3_adapter
 from rl.config import ExpertConfig
+from rl.device import resolve_device
 from rl.expert import ExpertPolicy, export_expert, file_sha256, load_models, weights_sha256
 from study.world import seeding
 from study.world.config import ScenarioConfig, load_scenario
@@ -75,7 +76,9 @@ class MAISACTrainer:
 
     def __init__(self, config: ExpertConfig, out_dir: Path,
                  reward_relabel: RewardRelabel | None = None) -> None:
-        self.config = config
+        # The resolved device goes into the config, so config.json records where it ran.
+        self.device = resolve_device(config.device)
+        self.config = config = config.model_copy(update={"device": self.device})
         self.reward_relabel = reward_relabel
         self.out_dir = Path(out_dir)
         self.scenario = load_scenario(config.scenario, **config.overrides)
@@ -118,7 +121,7 @@ class MAISACTrainer:
     def _new_model(self, agent: int):
         sac = self.config.sac
         model = sb3_adapter.new_sac(
-            self.placeholder_env(), **self.sac_kwargs(agent),
+            self.placeholder_env(), self.device, **self.sac_kwargs(agent),
             learning_rate=sac.learning_rate, buffer_size=sac.buffer_size, learning_starts=0,
             batch_size=sac.batch_size, tau=sac.tau, gamma=sac.gamma, train_freq=1,
             gradient_steps=sac.gradient_steps, ent_coef=sac.ent_coef,
@@ -239,9 +242,12 @@ class MAISACTrainer:
         return final
 
     @classmethod
-    def resume(cls, out_dir: Path, steps: int | None = None) -> MAISACTrainer:
+    def resume(cls, out_dir: Path, steps: int | None = None,
+               device: str | None = None) -> MAISACTrainer:
         """A trainer continued from the last complete checkpoint of ``out_dir`` (started
-        again when it was killed before its first checkpoint)."""
+        again when it was killed before its first checkpoint); ``device``: another device
+        than the one it ran on (where it runs, not what it learns: the setting is no part of
+        the run's result but through float rounding)."""
         out_dir = Path(out_dir)
         config_path = out_dir / "config.json"
         if not config_path.exists():
@@ -249,6 +255,8 @@ class MAISACTrainer:
         data = json.loads(config_path.read_text(encoding="utf-8"))
         if steps is not None:
             data["steps"] = steps
+        if device is not None:
+            data["device"] = device
         trainer = cls(ExpertConfig.model_validate(data), out_dir)
         checkpoint = trainer.latest_checkpoint()
         if checkpoint is not None:

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual clamp of SAC/CQL actors
+CPU = torch.device("cpu")
 
 
 def agent_generators(seeds: Sequence[int]) -> list[torch.Generator]:
@@ -154,17 +155,29 @@ def optimiser_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None
     optimizer.step()
 
 
+def bf16_autocast(device: torch.device, enabled: bool) -> torch.autocast:
+    """An autocast region of bf16 matmuls on ``device``'s kind (off unless ``enabled``)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
+def draws_on(device: torch.device, *draws: torch.Tensor) -> torch.Tensor:
+    """Agents' random draws [N, ...] made on the CPU (their generators are CPU ones, so a run
+    draws the same numbers on every device), stacked and moved to ``device``."""
+    return torch.stack(draws).to(device)
+
+
 def actor_and_twin_critics(n_agents: int, obs_dim: int, act_dim: int, hidden: Sequence[int],
-                           seeds: Sequence[int]
+                           seeds: Sequence[int], device: torch.device = CPU,
                            ) -> tuple[TanhGaussianActor, TwinCritic, TwinCritic,
                                       list[torch.Generator]]:
     """The actor, the twin critics and their frozen target copy of an actor-critic learner,
     initialised in that order from each agent's generator (the actor first: the same initial
-    policy as ``rl.bc``'s); the generators are returned for any further network."""
+    policy as ``rl.bc``'s), on the CPU and then moved to ``device``; the generators are
+    returned for any further network."""
     if len(seeds) != n_agents:
         raise ValueError(f"need one seed per agent: {n_agents} agents, {len(seeds)} seeds")
     init = agent_generators(seeds)
-    actor = TanhGaussianActor(n_agents, obs_dim, act_dim, hidden, init)
-    critic = TwinCritic(n_agents, obs_dim, act_dim, hidden, init)
+    actor = TanhGaussianActor(n_agents, obs_dim, act_dim, hidden, init).to(device)
+    critic = TwinCritic(n_agents, obs_dim, act_dim, hidden, init).to(device)
     critic_target = copy.deepcopy(critic).requires_grad_(False)
     return actor, critic, critic_target, init

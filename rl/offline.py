@@ -46,6 +46,7 @@ from rl.config import (
     field_of,
     read_json_object,
 )
+from rl.device import Device, device_field, resolve_device
 from rl.iql import IQL, IQLConfig
 from rl.maicql import MAICQL, MAICQLConfig
 from study.world import seeding
@@ -59,6 +60,8 @@ class OfflineDataError(ValueError):
 
 
 class Learner(Protocol):
+    device: torch.device  # where its networks are; batches and observations go there
+
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]: ...
     def act(self, observations: torch.Tensor) -> torch.Tensor: ...
     def state_dict(self) -> dict: ...
@@ -87,8 +90,18 @@ class OfflineData:
     def size(self) -> int:
         return int(self.observations.shape[1])
 
+    def to(self, device: torch.device) -> OfflineData:
+        """The same transitions on ``device`` (itself when they are there already)."""
+        if self.observations.device == device:
+            return self
+        return OfflineData(self.observations.to(device), self.actions.to(device),
+                           self.rewards.to(device), self.next_observations.to(device),
+                           self.terminals.to(device), self.source)
+
     def sample(self, batch_size: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        index = torch.randint(self.size, (batch_size,), generator=generator)
+        # Drawn by the CPU generator, then moved: the same batches on every device.
+        index = torch.randint(self.size, (batch_size,), generator=generator).to(
+            self.observations.device)
         return {"observations": self.observations[:, index], "actions": self.actions[:, index],
                 "rewards": self.rewards[:, index],
                 "next_observations": self.next_observations[:, index],
@@ -187,7 +200,7 @@ class GymEvaluator:
             total, done = 0.0, False
             while not done:
                 obs = torch.as_tensor(np.asarray(observation, np.float32))[None, None]
-                action = learner.act(obs)[0, 0].numpy()
+                action = learner.act(obs.to(learner.device))[0, 0].cpu().numpy()
                 observation, reward, terminated, truncated, _ = self.env.step(
                     from_unit_actions(action, self.env.action_space).astype(np.float32))
                 total += float(reward)
@@ -231,19 +244,21 @@ class LearnerPolicy:
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
         obs = torch.as_tensor(observations, dtype=torch.float32).transpose(0, 1)
-        return self.learner.act(obs).transpose(0, 1).numpy().astype(np.float64)
+        actions = self.learner.act(obs.to(self.learner.device))
+        return actions.transpose(0, 1).cpu().numpy().astype(np.float64)
 
 
 def load_trained_policy(run_dir: Path, n_agents: int, obs_dim: int,
                         act_dim: int = 2) -> LearnerPolicy:
-    """The final policy of a finished ``train-offline`` run (``learner.pt``), for evaluation."""
+    """The final policy of a finished ``train-offline`` run (``learner.pt``), for evaluation,
+    on the CPU whatever device it trained on (the study evaluates there)."""
     run_dir = Path(run_dir)
     config_path, weights = run_dir / "config.json", run_dir / "learner.pt"
     if not weights.exists() or not config_path.exists():
         raise FileNotFoundError(f"{run_dir}: no finished offline run (learner.pt, config.json)")
     config = check_settings(OfflineConfig, read_json_object(config_path), str(config_path))
-    learner = make_learner(config, n_agents, obs_dim, act_dim)
-    learner.load_state_dict(torch.load(weights, weights_only=False))
+    learner = make_learner(config, n_agents, obs_dim, act_dim, "cpu")
+    learner.load_state_dict(torch.load(weights, weights_only=False, map_location="cpu"))
     return LearnerPolicy(learner)
 
 
@@ -290,6 +305,7 @@ class OfflineConfig(ConfigModel):
     bc_weight: Number = field_of(MAICQLConfig, "bc_weight")
     expectile: Number = field_of(IQLConfig, "expectile")
     temperature: Number = field_of(IQLConfig, "temperature")
+    device: Device = device_field()
     source: dict[str, Any] = Field(default_factory=dict, description="what was trained on "
                                    "and evaluated in, for the record")
 
@@ -303,20 +319,25 @@ def check_offline_settings(data: dict[str, Any], source: str) -> OfflineConfig:
     return check_settings(OfflineConfig, data, source)
 
 
-def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: int) -> Learner:
+def make_learner(config: OfflineConfig, n_agents: int, obs_dim: int, act_dim: int,
+                 device: str) -> Learner:
+    """The run's learner on ``device`` (a resolved one, ``rl.device.resolve_device``)."""
     agent_seeds = [seeding.agent_seed(config.seed, j) for j in range(n_agents)]
     learner, learner_config = LEARNERS[config.algo]
     settings = {key: getattr(config, key) for key in LEARNER_SETTINGS[config.algo]}
-    return learner(n_agents, obs_dim, act_dim, agent_seeds, learner_config(**settings))
+    return learner(n_agents, obs_dim, act_dim, agent_seeds, learner_config(**settings), device)
 
 
 class OfflineTrainer:
     def __init__(self, config: OfflineConfig, data: OfflineData, evaluator, out_dir: Path):
-        self.config, self.data, self.evaluator = config, data, evaluator
+        # The resolved device goes into the config, so config.json records where it ran.
+        device = resolve_device(config.device)
+        self.config = config = config.replace(device=device)
+        self.data, self.evaluator = data.to(torch.device(device)), evaluator
         self.out_dir = Path(out_dir)
         torch.manual_seed(config.seed)
         self.learner = make_learner(config, data.n_agents, data.observations.shape[2],
-                                    data.actions.shape[2])
+                                    data.actions.shape[2], device)
         self.batches = torch.Generator().manual_seed(seeding.offline_batch_seed(config.seed))
         self.step_done = 0
         self.curve: list[dict[str, float]] = []
@@ -334,7 +355,8 @@ class OfflineTrainer:
     def load_checkpoint(self) -> bool:
         if not self.checkpoint_path.exists():
             return False
-        state = torch.load(self.checkpoint_path, weights_only=False)
+        # On the CPU: the generators' states are CPU tensors; load_state_dict moves the rest.
+        state = torch.load(self.checkpoint_path, weights_only=False, map_location="cpu")
         self.learner.load_state_dict(state["learner"])
         self.batches.set_state(state["batches"])
         torch.set_rng_state(state["torch"])

@@ -57,14 +57,16 @@ def placeholder_env(observation_space: spaces.Box, action_space: spaces.Box, n_w
     return DummyVecEnv([lambda: SpacesOnly(observation_space, action_space)] * n_worlds)
 
 
-def new_sac(env, **kwargs: Any) -> SAC:
-    """``SAC("MlpPolicy", env, **kwargs)`` on the CPU, silent."""
-    return SAC("MlpPolicy", env, **kwargs, device="cpu", verbose=0)
+def new_sac(env, device: str = "cpu", **kwargs: Any) -> SAC:
+    """``SAC("MlpPolicy", env, **kwargs)`` on ``device`` (a resolved one, ``rl.device``),
+    silent."""
+    return SAC("MlpPolicy", env, **kwargs, device=device, verbose=0)
 
 
-def load_sac(path: Path, env=None, custom_objects: dict[str, Any] | None = None) -> SAC:
-    """A saved ``SAC`` model, on the CPU."""
-    return SAC.load(path, env=env, device="cpu", custom_objects=custom_objects)
+def load_sac(path: Path, env=None, custom_objects: dict[str, Any] | None = None,
+             device: str = "cpu") -> SAC:
+    """A saved ``SAC`` model, on ``device`` (whatever device it was saved from)."""
+    return SAC.load(path, env=env, device=device, custom_objects=custom_objects)
 
 
 def load_replay_buffer(path: Path) -> ReplayBuffer:

@@ -68,6 +68,9 @@ def describe_machine() -> dict[str, Any]:
         "torch_threads_per_job": 1,
         "numpy": np.__version__,
         "numpy_blas": numpy_blas,
+        # The GPUs a learner's device "auto" would pick from (rl/device.py).
+        "gpus": [torch.cuda.get_device_name(k) for k in range(torch.cuda.device_count())]
+        if torch.cuda.is_available() else [],
     }
 
 
@@ -78,7 +81,15 @@ def machine_summary(machine: dict[str, Any]) -> str:
     return (f"{machine.get('cpu', 'unknown')} ({machine.get('cores', '?')} cores; CPU features "
             f"{features}); torch {machine.get('torch', '?')} kernels "
             f"{machine.get('torch_cpu_capability', '?')}, one thread per job; numpy "
-            f"{machine.get('numpy', '?')} with {machine.get('numpy_blas', '?')}")
+            f"{machine.get('numpy', '?')} with {machine.get('numpy_blas', '?')}"
+            + _gpus_text(machine))
+
+
+def _gpus_text(machine: dict[str, Any]) -> str:
+    if "gpus" not in machine:  # a manifest from before GPUs were recorded
+        return ""
+    gpus = machine["gpus"]
+    return f"; GPUs torch sees: {', '.join(gpus)}" if gpus else "; no GPU (torch sees none)"
 
 
 def git_commit() -> str:

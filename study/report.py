@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import csv
 import html
+import json
 import math
 import platform
 import re
@@ -393,6 +394,33 @@ def _machine_note(machines: list[dict[str, Any]]) -> str:
             f"the float kernels — {listed}. {depends}")
 
 
+def learner_devices(runs: StudyRuns) -> dict[str, list[str]]:
+    """stage → the torch devices its jobs trained on, as each job's config.json recorded them
+    (the resolved device, ``rl.device``); stages without a device (the dataset) left out."""
+    devices: dict[str, set[str]] = {}
+    for (stage, _, _), folder in runs.stage_dirs.items():
+        try:
+            recorded = json.loads((folder / "config.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(recorded, dict) and isinstance(recorded.get("device"), str):
+            devices.setdefault(stage, set()).add(recorded["device"])
+    return {stage: sorted(found) for stage, found in devices.items()}
+
+
+def _device_note(runs: StudyRuns) -> str:
+    """Which torch device each learner trained on (the evaluations all ran on the CPU)."""
+    devices = learner_devices(runs)
+    if not devices:
+        return "Learners' device: not recorded (jobs from before the device was)."
+    if {d for found in devices.values() for d in found} == {"cpu"}:
+        return "Learners' device: the CPU (every learner job); every evaluation ran on the CPU."
+    listed = "; ".join(f"{stage}: {', '.join(found)}" for stage, found in devices.items())
+    return (f"Learners' devices (each job's config.json): {listed}; every evaluation ran on "
+            "the CPU. Float rounding on a GPU differs from the CPU's, so these learners' "
+            "numbers are reproducible on the same GPU model and libraries only.")
+
+
 def _training_reward_note(config: dict[str, Any]) -> str:
     """What the learners trained with, where it differs from what they are scored by."""
     from study.world.rewards import get_designed_reward
@@ -519,6 +547,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             f"at {git_commit()}.",
             f"Packages: {_versions()}.",
             _machine_note(runs.machines),
+            _device_note(runs),
         )),
     ]
     write_text_atomic(out_dir / "report.md", to_markdown(blocks))

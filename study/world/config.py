@@ -22,6 +22,10 @@ import annotated_types
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 PRESET_DIR = Path(__file__).parent / "scenarios"
+# The largest fleet. The kernels size every buffer from the config (nothing is fixed at 10);
+# 16 is the scaling benchmark's largest N (benchmarks/scale.py), where an observation has
+# 19 + 2·15 = 49 entries. Beyond that nothing has been measured.
+MAX_AUVS = 16
 
 
 class ConfigError(ValueError):
@@ -175,7 +179,7 @@ class ScenarioConfig(StrictModel):
 
     name: str = "custom"
     description: str = ""
-    n_auvs: int = Field(2, ge=1, le=10, description="N")
+    n_auvs: int = Field(2, ge=1, le=MAX_AUVS, description="N")
     n_nodes: int = Field(30, ge=1, le=500, description="M")
     width_m: float = Field(200.0, ge=10, le=1e5)
     height_m: float = Field(200.0, ge=10, le=1e5)

@@ -342,3 +342,20 @@ def test_cli_gym_expert_refuses_bad_noise_in_one_line(tmp_path):
         assert result.stderr.startswith("error: --action-noise") and \
             result.stderr.count("\n") == 1
         assert not (tmp_path / "out").exists()
+
+
+def test_each_run_records_the_device_it_resolved_and_cpu_equals_auto_without_a_gpu(
+        project_dataset, tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    expert_config = json.loads((project_dataset.parent / "config.json").read_text())
+    assert expert_config["device"] == "cpu"  # MAISAC's: the default auto, resolved
+    learned = {}
+    for device in ("auto", "cpu"):
+        out = tmp_path / device
+        build(OfflineConfig(algo="maicql", steps=3, batch_size=8, hidden=(8,),
+                            eval_episodes=1, device=device), out,
+              dataset=str(project_dataset)).train(progress=False)
+        assert json.loads((out / "config.json").read_text())["device"] == "cpu"
+        learned[device] = torch.load(out / "learner.pt", weights_only=False)
+    for name, tensor in learned["auto"]["actor"].items():
+        assert torch.equal(tensor, learned["cpu"]["actor"][name]), name

@@ -58,7 +58,7 @@ def test_study_smoke_preset_runs_end_to_end(tmp_path):
 @pytest.mark.parametrize(
     ("content", "expected"),
     [
-        ("n_auvs = 11\n", "broken.toml: n_auvs = 11"),
+        ("n_auvs = 17\n", "broken.toml: n_auvs = 17"),
         ("[nodes]\nrepair_radius_m = -3\n", "nodes.repair_radius_m = -3"),
         ("[energy]\nwatts = 3\n", "unknown key 'energy.watts'"),
         ("n_auvs = = 2\n", "broken.toml: invalid TOML"),

@@ -82,6 +82,13 @@ def test_presets_load_and_validate():
     ({"stages": {"dataset": {"mixture": "golden"}}}, "mixture"),
     ({"stages": {"teleport": {}}}, "teleport"),
     ({"stages": {"expert": {"seed": 3}}}, "set by the study"),
+    ({"stages": {"expert": {"device": "gpu"}}}, "stages.expert: device = 'gpu': must be auto, "
+     "cpu, cuda or cuda:K"),
+    ({"stages": {"gail": {"device": "cuda:99"}}}, "stages.gail.device cuda:99: torch sees"),
+    ({"stages": {"maicql": {"device": "cuda:x"}}}, "stages.maicql.device must be auto, cpu, "
+     "cuda or cuda:K"),
+    ({"stages": {"iql": {"device": "cuda:99"}}}, "stages.iql.device cuda:99: torch sees"),
+    ({"overrides": {"n_auvs": 17}}, "n_auvs"),
     ({"episodes": 0}, "episodes"),
     ({"recorded_episodes": 5, "episodes": 2}, "recorded_episodes"),
     ({"overrides": {"n_auvs": -1}}, "n_auvs"),

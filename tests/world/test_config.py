@@ -56,9 +56,9 @@ def test_config_object_passes_through_with_overrides():
 @pytest.mark.parametrize(
     ("overrides", "expected"),
     [
-        ({"n_auvs": 11}, "n_auvs = 11: Input should be less than or equal to 10 "
-                         "(allowed range 1 <= n_auvs <= 10)"),
-        ({"n_auvs": 0}, "allowed range 1 <= n_auvs <= 10"),
+        ({"n_auvs": 17}, "n_auvs = 17: Input should be less than or equal to 16 "
+                         "(allowed range 1 <= n_auvs <= 16)"),
+        ({"n_auvs": 0}, "allowed range 1 <= n_auvs <= 16"),
         ({"n_nodes": 501}, "allowed range 1 <= n_nodes <= 500"),
         ({"energy__efficiency": 1.5}, "energy.efficiency = 1.5"),
         ({"energy__efficiency": 0}, "allowed range 0 < efficiency <= 1"),
@@ -97,8 +97,8 @@ def test_bad_files(tmp_path):
     with pytest.raises(ConfigError, match="unknown scenario 'stormy'"):
         load_scenario("stormy")
     bad_value = tmp_path / "bad.toml"
-    bad_value.write_text("n_auvs = 12\n")
-    with pytest.raises(ConfigError, match=r"bad.toml: n_auvs = 12"):
+    bad_value.write_text("n_auvs = 17\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: n_auvs = 17"):
         load_scenario(bad_value)
 
 

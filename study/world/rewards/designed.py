@@ -234,6 +234,7 @@ def __getattr__(name: str) -> str:
 # EXPERIMENT (issue 21): energy priced k times Eq. 10's ω in training.
 for _k in (3, 5, 10):
     register_designed_reward(DesignedReward(
-        name=f"net-profit-steps-energy{_k}", source=net_profit_steps_source(_PROFIT.omega_per_kj * _k),
+        name=f"net-profit-steps-energy{_k}",
+        source=net_profit_steps_source(_PROFIT.omega_per_kj * _k),
         description=f"net-profit-steps with energy priced {_k}× Eq. 10's ω",
         origin="built-in: experiment", trusted=True))
