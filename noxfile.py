@@ -63,7 +63,8 @@ def study(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Benchmarks: ``nox -s bench -- env | solvers | expert`` (``--quick`` for short runs)."""
+    """Benchmarks: ``nox -s bench -- env | solvers | expert | offline | scale`` (``--quick``
+    for short runs)."""
     _install(session, "bench")
     env = {}
     if "offline" in session.posargs:

@@ -7,7 +7,7 @@ import importlib
 import sys
 
 SUITES = {"env": "benchmarks.env", "solvers": "benchmarks.solvers", "expert": "benchmarks.expert",
-          "offline": "benchmarks.offline"}
+          "offline": "benchmarks.offline", "scale": "benchmarks.scale"}
 
 
 def main(argv: list[str] | None = None) -> int:
