@@ -47,6 +47,7 @@ class Cost:
     unit: str
     values: dict[tuple[int, int], float]
     higher_is_better: bool = False
+    fitted: bool = True  # a quality, not a cost (the plan's gap, often 0): no growth fit
 
 
 def _median_seconds(work: Callable[[], object], rounds: int) -> float:
@@ -216,7 +217,7 @@ def measure(quick: bool, fleets: Sequence[int] = FLEETS,
              Cost("greedy allocation", "s/step", greedy),
              Cost("OR-Tools LSA allocation", "s/step", lsa),
              Cost("plan (1 m/s)", "s", plan),
-             Cost("plan gap to LP bound", "%", gap)]
+             Cost("plan gap to LP bound", "%", gap, fitted=False)]
     for algo in ("maicql", "iql", "bc"):
         print(f"  measuring {algo.upper()} gradient steps ...", flush=True)
         steps = {n: learner_step(algo, n) for n in fleets}
@@ -241,9 +242,10 @@ def table(costs: list[Cost]) -> str:
     for n in sorted({n for c in per_n for n, _ in c.values}):
         lines.append(f"  {n:5d} " + "".join(f"{c.values[(n, 0)]:32.4g}" for c in per_n))
     lines += ["", "  growth fitted as cost ∝ N^a · M^b (least squares in log-log):"]
-    for cost in costs:
+    for cost in (c for c in costs if c.fitted):
         a, b = growth_exponents(cost.values)
-        lines.append(f"    {cost.name:34s} a = {a:5.2f}" + ("" if b is None else f"   b = {b:5.2f}"))
+        in_m = "" if b is None else f"   b = {b:5.2f}"
+        lines.append(f"    {cost.name:34s} a = {a:5.2f}{in_m}")
     return "\n".join(lines)
 
 

@@ -225,3 +225,30 @@ def test_observation_gives_the_target_direction_and_distance_at_the_approach_sca
     far = core.refresh()[0]
     assert far[0, lay.target_distance] == 1.0
     np.testing.assert_allclose(np.linalg.norm(far[0, lay.target_direction]), 1.0, rtol=1e-6)
+
+
+def test_the_largest_fleet_runs_and_a_batch_of_it_equals_separate_worlds():
+    """N = MAX_AUVS (16) with 300 nodes: observations of 19 + 2·15 entries, all in the
+    agents' space, and a batch of 70 worlds (the two-core kernels) equal to separate ones."""
+    from study.world.config import MAX_AUVS
+    from study.world.core import SPACE_BOUNDS
+
+    config = load_scenario("turbulent", n_auvs=MAX_AUVS, n_nodes=300, max_steps=30)
+    seeds = list(range(70))
+    batched = NodeRepairCore(config, len(seeds))
+    assert batched.reset(seeds).shape == (70, 16, 49)
+    singles = {w: NodeRepairCore(config, 1) for w in (0, 69)}
+    for w, core in singles.items():
+        core.reset([seeds[w]])
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        actions = rng.uniform(-1, 1, size=(70, MAX_AUVS, 2))
+        out = batched.step(actions)
+        low, high = SPACE_BOUNDS
+        assert np.all((out.observations >= low) & (out.observations <= high))
+        for w, core in singles.items():
+            np.testing.assert_array_equal(core.step(actions[w][None]).observations[0],
+                                          out.observations[w])
+    env = parallel_env("turbulent", n_auvs=MAX_AUVS, n_nodes=300, max_steps=5)
+    observations, _ = env.reset(seed=0)
+    assert len(observations) == MAX_AUVS
