@@ -267,8 +267,9 @@ def figure(costs: list[Cost], path: Path, caption: str) -> None:
                 ax.plot(*zip(*points, strict=True), marker="o", label=f"M = {m}" if m else None)
         ax.set(xscale="log", yscale="log", xlabel="N (AUVs)", ylabel=cost.unit,
                title=cost.name)
-        ax.set_xticks(sorted({n for n, _ in cost.values}),
-                      labels=[str(n) for n in sorted({n for n, _ in cost.values})])
+        fleets = sorted({n for n, _ in cost.values})
+        ax.set_xticks(fleets, labels=[str(n) for n in fleets])
+        ax.set_xticks([], minor=True)  # log axes' minor labels (3×10⁰) would crowd N
         if any(m for _, m in cost.values):
             ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(costs):]:
