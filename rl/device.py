@@ -61,12 +61,3 @@ def resolve_device(setting: str, option: str = "device") -> str:
         raise ConfigError(f"{option} {setting}: torch {seen} on this machine (use auto or cpu)")
     return f"cuda:{index}"
 
-
-def device_name(device: str) -> str:
-    """'cpu', or the GPU's name beside its device ('cuda:0 (NVIDIA H100 80GB HBM3)')."""
-    if not device.startswith("cuda"):
-        return device
-    import torch
-
-    return f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
-
