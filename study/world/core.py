@@ -321,10 +321,8 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
                                  p.speed_max, p.cartesian)
     m = s.target[b, j]
     if p.target_frame and m >= 0:  # rotate the frame's x axis onto the way to the target
-        distance = _node_distance(s, b, j, m)
-        if distance > 0.0:
-            fx = (s.node_position[b, m, 0] - s.position[b, j, 0]) / distance
-            fy = (s.node_position[b, m, 1] - s.position[b, j, 1]) / distance
+        fx, fy = _towards(s, b, j, m, _node_distance(s, b, j, m))
+        if fx != 0.0 or fy != 0.0:
             ux, uy = ux * fx - uy * fy, ux * fy + uy * fx
     if s.repairing[b, j]:
         ux = 0.0
@@ -371,6 +369,16 @@ def _node_distance(s: WorldArrays, b: int, j: int, m: int) -> float:
     dx = s.position[b, j, 0] - s.node_position[b, m, 0]
     dy = s.position[b, j, 1] - s.node_position[b, m, 1]
     return math.sqrt(dx * dx + dy * dy)
+
+
+@world_helper
+def _towards(s: WorldArrays, b: int, j: int, m: int, distance: float) -> tuple[float, float]:
+    """The unit vector from AUV j to node m, ``distance`` apart; (0, 0) on the node. The
+    observation's target_direction and the target frame of the actions."""
+    if distance <= 0.0:
+        return 0.0, 0.0
+    return ((s.node_position[b, m, 0] - s.position[b, j, 0]) / distance,
+            (s.node_position[b, m, 1] - s.position[b, j, 1]) / distance)
 
 
 @world_helper
@@ -560,11 +568,8 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
             o[_O_HAS_TARGET] = 1.0
             o[_O_TARGET_BACKLOG] = s.backlog[b, m] / p.storage_max
             o[_O_TARGET_DEFICIT] = 1.0 - _transmission_rate(s, p, b, m) / p.rate_max
-            dx = s.node_position[b, m, 0] - x
-            dy = s.node_position[b, m, 1] - y
             distance = _node_distance(s, b, j, m)
-            o[_O_TARGET_DIRECTION] = dx / distance if distance > 0.0 else 0.0
-            o[_O_TARGET_DIRECTION + 1] = dy / distance if distance > 0.0 else 0.0
+            o[_O_TARGET_DIRECTION], o[_O_TARGET_DIRECTION + 1] = _towards(s, b, j, m, distance)
             o[_O_TARGET_DISTANCE] = distance / p.priority_radius
         else:
             o[_O_TARGET_OFFSET] = 0.0

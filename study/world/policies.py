@@ -62,5 +62,4 @@ class GreedyController:
         speed = np.where(has_target, wanted, v_min)
         # With no target: v_min along +x (a zero direction), i.e. stop when v_min = 0.
         direction = np.where(has_target[..., None], offset, 0.0)
-        return action_for(cfg, speed, direction,
-                          frame=observations[..., lay.target_direction].astype(np.float64))
+        return action_for(cfg, speed, direction, frame=observations[..., lay.target_direction])
