@@ -172,16 +172,27 @@ def _worker_init() -> None:
     _exit_with_parent()
 
 
+def _worker_ready() -> None:
+    """A no-op job: its result says a worker has started."""
+
+
 class ProcessBackend:
     def __init__(self, workers: int) -> None:
         self.slots = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
                                         mp_context=multiprocessing.get_context("spawn"))
         self._stopped = False
+        # Start every worker now (the pool starts one per submit while none is idle), ignoring
+        # SIGINT from its first instruction: while this process ignores SIGINT, a Ctrl-C that
+        # another of its threads takes is lost, so that window is here, before any job, and
+        # never again while jobs run.
+        with children_ignore_interrupts():
+            started = [self.pool.submit(_worker_ready) for _ in range(workers)]
+        for future in started:
+            future.result()
 
     def submit(self, function: Callable[[Any], Any], job: Any) -> Future:
-        with children_ignore_interrupts():  # the pool starts its workers as jobs come
-            return self.pool.submit(_run_in_worker, function, job)
+        return self.pool.submit(_run_in_worker, function, job)
 
     def stop(self) -> None:
         """End every job in flight now (Ctrl-C): each worker gets SIGTERM, its job unwinds
