@@ -111,12 +111,17 @@ def train_expert(context: StageContext) -> None:
 
 
 def check_dataset_settings(settings: dict[str, Any]) -> None:
-    from rl.dataset import MIXTURES
+    from rl.dataset import MEDIUM_TARGET, MIXTURES
 
-    unknown = [key for key in settings if key not in ("episodes", "mixture")]
+    unknown = [key for key in settings if key not in ("episodes", "mixture", "medium_target")]
     if unknown:
         raise ConfigError(f"stages.dataset.{unknown[0]}: unknown setting (known: episodes, "
-                          "mixture)")
+                          "mixture, medium_target)")
+    target = settings.get("medium_target", MEDIUM_TARGET)
+    if (not isinstance(target, int | float) or isinstance(target, bool)
+            or not 0 < target < 100):
+        raise ConfigError(f"stages.dataset.medium_target: must be a number between 0 and 100 "
+                          f"(exclusive), got {target!r}")
     episodes = settings.get("episodes", DATASET_EPISODES)
     if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
         raise ConfigError(f"stages.dataset.episodes: must be an integer >= 1, got {episodes!r}")
@@ -127,18 +132,26 @@ def check_dataset_settings(settings: dict[str, Any]) -> None:
 
 
 def resolved_dataset_settings(settings: dict[str, Any]) -> dict[str, Any]:
-    return {"episodes": settings.get("episodes", DATASET_EPISODES),
-            "mixture": settings.get("mixture", "expert"), "max_worlds": DATASET_MAX_WORLDS}
+    from rl.dataset import MEDIUM_TARGET, uses_medium
+
+    resolved = {"episodes": settings.get("episodes", DATASET_EPISODES),
+                "mixture": settings.get("mixture", "expert"), "max_worlds": DATASET_MAX_WORLDS}
+    # Only the mixtures that roll the medium policy out depend on its target: the others'
+    # keys (and the folders they name) stay as they were.
+    if uses_medium(resolved["mixture"]):
+        resolved["medium_target"] = float(settings.get("medium_target", MEDIUM_TARGET))
+    return resolved
 
 
 def collect_dataset(context: StageContext) -> None:
-    from rl.dataset import collect, save_dataset
+    from rl.dataset import MEDIUM_TARGET, collect, save_dataset
 
     resolved = resolved_dataset_settings(context.settings)
     dataset = collect(context.inputs["expert"], resolved["episodes"], resolved["mixture"],
                       seed=context.seed, max_worlds=resolved["max_worlds"],
                       reward_relabel=relabel_hook(context.reward, context.scenario),
-                      reward_name=context.reward)
+                      reward_name=context.reward,
+                      medium_target=resolved.get("medium_target", MEDIUM_TARGET))
     save_dataset(dataset, context.out_dir / DATASET_FILE)
 
 

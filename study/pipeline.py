@@ -44,6 +44,7 @@ from study.world.config import (
     ConfigError,
     ScenarioConfig,
     StrictModel,
+    deep_merge,
     load_scenario,
     read_toml,
     scenario_to_toml,
@@ -61,7 +62,7 @@ from study.world.metrics import METRIC_NAMES
 from study.world.progress import read_progress, reporting_to
 from study.world.registry import StageContext, get_method, get_stage, method_names, stages_for
 
-STUDY_PRESETS = ("smoke", "quick", "paper", "ladder")
+STUDY_PRESETS = ("smoke", "quick", "paper", "ladder", "hard")
 DATASET_STAGE = "dataset"  # the stage whose data the offline learners read (one per mixture)
 EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 # Bump when a code change alters what an evaluation job writes for the same inputs (the
@@ -202,18 +203,41 @@ def _preset_text(name: str) -> str:
     return resources.files("study").joinpath("studies", f"{name}.toml").read_text("utf-8")
 
 
+def _study_data(source: str | Path, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A study file's table with its ``base`` preset's laid under it: a study that differs
+    from a preset in its scenarios alone says only that, and keeps the preset's learner
+    settings when they change. Tables merge key by key; the base's ``name`` is not inherited
+    (two studies must not share a runs folder)."""
+    label = str(source)
+    if label in STUDY_PRESETS:
+        data = tomllib.loads(_preset_text(label))
+    else:
+        data = read_toml(Path(source), "study", f" (presets: {', '.join(STUDY_PRESETS)})")
+    if "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str) or base not in STUDY_PRESETS:
+        raise ConfigError(f"{label}: base = {base!r}: must name a study preset "
+                          f"({', '.join(STUDY_PRESETS)})")
+    if base in (*seen, label):
+        raise ConfigError(f"{label}: base = {base!r} leads back to itself")
+    if "name" not in data:
+        raise ConfigError(f"{label}: a study with a base must set its own name (the base's "
+                          "would share its runs folder)")
+    inherited = _study_data(base, (*seen, label))
+    inherited.pop("name", None)
+    return deep_merge(inherited, data)
+
+
 def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
-    """A study from a preset name (``smoke``, ``quick``, ``paper``) or a TOML file, with
-    ``fields`` on top; one-line ``ConfigError`` naming the field when anything is invalid."""
+    """A study from a preset name (``smoke``, ``quick``, ``paper``, ``ladder``, ``hard``) or a
+    TOML file, with ``fields`` on top; one-line ``ConfigError`` naming the field when anything
+    is invalid. A file's ``base = "<preset>"`` lays that preset's settings under its own."""
     data: dict[str, Any] = {}
     label = "study"
     if source is not None:
         label = str(source)
-        if str(source) in STUDY_PRESETS:
-            data = tomllib.loads(_preset_text(str(source)))
-        else:
-            data = read_toml(Path(source), "study",
-                             f" (presets: {', '.join(STUDY_PRESETS)})")
+        data = _study_data(source)
     data.update({k: v for k, v in fields.items() if v is not None})
     try:
         config = StudyConfig.model_validate(data)

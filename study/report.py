@@ -32,6 +32,7 @@ from study.results import (
     EPISODE_FRAME_COLUMNS,
     PER_SEED_COLUMNS,
     StudyResults,
+    dataset_qualities,
     load_results,
     slug,
     write_frame,
@@ -621,6 +622,7 @@ def _data_ladder(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[B
     reference_intervals = {metric: runs.results.intervals(metric, episodes=references)
                            for metric in LADDER_METRICS}
     learners = list(dict.fromkeys(learned["method"]))
+    data = dataset_qualities(runs.results.jobs)
     blocks: list[Block] = [
         Heading(2, "The data ladder: when does conservatism pay?"),
         Paragraph(
@@ -632,23 +634,28 @@ def _data_ladder(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[B
             "and seed stores (the expert's and a random policy's mean return on its "
             "reference episodes): 0 is random, 100 the expert. Cells: IQM over all episodes "
             "of all seeds, 95% bootstrap interval (seeds, then episodes). The last rows "
-            "score the methods that learnt from no dataset on the same scale."),
+            "score the methods that learnt from no dataset on the same scale. The data "
+            "column is the rung itself: the dataset's own normalised return (its episodes' "
+            "mean return under the paper's reward, from the recorded reward terms), the mean "
+            "over seeds with their range; – where the terms are unknown (`replay` reads "
+            "rewards out of the expert's replay buffer)."),
     ]
     for scenario in scenarios:
         rows = []
         for mixture in mixtures:
+            quality = _data_cell(data, scenario, mixture)
             for learner in learners:
                 cells = [_ladder_cell(intervals[m], learner, scenario, mixture)
                          for m in LADDER_METRICS]
                 if any(c != "–" for c in cells):
-                    rows.append((f"`{mixture}`", learner, *cells))
+                    rows.append((f"`{mixture}`", quality, learner, *cells))
         for method in dict.fromkeys(references["method"]):
             cells = [_ladder_cell(reference_intervals[m], method, scenario, "")
                      for m in LADDER_METRICS]
-            rows.append(("(none)", method, *cells))
+            rows.append(("(none)", "–", method, *cells))
         blocks += [Heading(3, f"Scenario `{scenario}`"),
-                   Table(("Mixture", "Method", *(LADDER_TITLES[m] for m in LADDER_METRICS)),
-                         tuple(rows))]
+                   Table(("Mixture", "Data (normalised)", "Method",
+                          *(LADDER_TITLES[m] for m in LADDER_METRICS)), tuple(rows))]
     bars = [{"metric": f"{row.scenario}: normalised score", "scenario": row.mixture,
              "method": row.method, "iqm": row.iqm, "low": row.low, "high": row.high}
             for row in intervals["normalised_score"].itertuples(index=False)]
@@ -659,6 +666,14 @@ def _data_ladder(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[B
                             "normalised score (IQM, 95% bootstrap interval) on each dataset "
                             "mixture, per scenario."))
     return blocks
+
+
+def _data_cell(data: pd.DataFrame, scenario: str, mixture: str) -> str:
+    values = data[(data["scenario"] == scenario) & (data["mixture"] == mixture)][
+        "normalised_return"].dropna()
+    if values.empty:
+        return "–"
+    return f"{_fmt(values.mean())} ({_fmt(values.min())}–{_fmt(values.max())})"
 
 
 def _ladder_cell(frame: pd.DataFrame, method: str, scenario: str, mixture: str) -> str:

@@ -243,6 +243,26 @@ def _dataset_references(jobs: pd.DataFrame) -> dict[tuple[str, int], tuple[float
     return references
 
 
+def dataset_qualities(jobs: pd.DataFrame) -> pd.DataFrame:
+    """One row per dataset job (scenario, mixture, seed) with the data's own normalised return
+    as its metadata stores it: NaN where it has none (reward terms unknown, as in ``replay``,
+    or a file from before it was stored)."""
+    from rl.dataset import DatasetError, read_metadata
+
+    rows = []
+    for job in jobs[jobs["stage"] == DATASET_STAGE].itertuples():
+        if not (Path(job.folder) / DATASET_FILE).exists():  # a report's copy has no runs
+            continue
+        try:
+            value = read_metadata(verified_file(Path(job.folder), DATASET_FILE)).get(
+                "normalised_return")
+        except DatasetError as err:
+            raise ResultsError(str(err)) from None
+        rows.append((job.scenario, job.mixture, job.seed,
+                     float(value) if isinstance(value, int | float) else math.nan))
+    return pd.DataFrame(rows, columns=["scenario", "mixture", "seed", "normalised_return"])
+
+
 def dataset_references(path: Path) -> tuple[float, float]:
     """The (random, expert) reference returns a dataset file's metadata stores."""
     from rl.dataset import DatasetError, read_metadata

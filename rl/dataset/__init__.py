@@ -24,9 +24,12 @@ file when anything is off — nothing is silently dropped.
 (well formed, not taken: ``check_new_minari_ids``) and removes what it wrote if writing fails.
 
 Mixtures (``MIXTURES``), after D4RL: ``expert`` (the final expert, sampled actions), ``noisy``
-(the deterministic expert plus Gaussian action noise σ = 0.3), ``medium`` (the checkpoint
-nearest a third of the training steps), ``random``, ``replay`` (the expert's own replay buffer,
-most recent complete episodes), ``medium-expert`` (half each).
+(the deterministic expert plus Gaussian action noise σ = 0.3), ``medium`` (the expert weakened
+by ε-random actions until its normalised return is about 40, ``collection``), ``random``,
+``replay`` (the expert's own replay buffer, most recent complete episodes), ``medium-replay``
+(ε falling from 1 to the medium one's, the data of an agent improving up to medium),
+``medium-expert`` (half medium, half expert). Every dataset's own normalised return is in its
+metadata (``normalised_return``).
 
 The units: ``schema`` (the layout, ``Dataset``, ``DatasetError``), ``rollouts`` (recording the
 batched core), ``replay`` (episodes cut out of SB3 replay buffers), ``collection`` (mixtures
@@ -38,11 +41,16 @@ from __future__ import annotations
 
 from rl.dataset.collection import (
     EXPERT_INFO_KEYS,
-    MEDIUM_FRACTION,
+    MEDIUM_TARGET,
     MIXTURES,
     NOISE_STD,
+    EpsilonRandomPolicy,
+    bisect_epsilon,
+    calibrate_medium,
     collect,
+    data_normalised_return,
     read_expert,
+    uses_medium,
 )
 from rl.dataset.files import REQUIRED, checksum, load_dataset, read_metadata, save_dataset
 from rl.dataset.minari_export import (
@@ -60,9 +68,11 @@ from rl.dataset.rollouts import rollout
 from rl.dataset.schema import FORMAT, READABLE_VERSIONS, TERM_KEYS, VERSION, Dataset, DatasetError
 
 __all__ = [
-    "EXPERT_INFO_KEYS", "FORMAT", "MEDIUM_FRACTION", "MINARI_ID", "MIXTURES", "NOISE_STD",
+    "EXPERT_INFO_KEYS", "FORMAT", "MEDIUM_TARGET", "MINARI_ID", "MIXTURES", "NOISE_STD",
     "READABLE_VERSIONS", "REQUIRED", "TERM_KEYS", "VERSION", "Dataset", "DatasetError",
-    "check_minari_id", "check_minari_prefix", "check_new_minari_ids", "checksum", "collect",
-    "export_minari", "load_dataset", "minari_ids", "minari_removed_on_failure", "minari_root",
-    "read_expert", "read_metadata", "replay_episodes", "rollout", "save_dataset",
+    "EpsilonRandomPolicy", "bisect_epsilon", "calibrate_medium", "check_minari_id",
+    "check_minari_prefix",
+    "check_new_minari_ids", "checksum", "collect", "data_normalised_return", "export_minari",
+    "load_dataset", "minari_ids", "minari_removed_on_failure", "minari_root",
+    "read_expert", "read_metadata", "replay_episodes", "rollout", "save_dataset", "uses_medium",
 ]

@@ -1,37 +1,115 @@
 """Collecting a dataset of a mixture from a trained MAISAC expert (``MIXTURES``).
+
+The rungs follow D4RL's definitions by measured quality (Fu et al., "D4RL: Datasets for Deep
+Data-Driven Reinforcement Learning", 2020): ``medium`` is a policy whose return is about a
+third of the expert's. A checkpoint picked by its step count is no such policy here (the
+expert a third into its training already repairs everything), so ``medium`` weakens the
+final expert instead: each AUV's action is, with probability ε, a uniform random one, and ε
+is found by bisection on the reference episodes so that the normalised return
+100·(R − R_random)/(R_expert − R_random) lands on ``medium_target`` (40 by default).
+``medium-replay`` is what an agent improving from random to that policy would have
+recorded: equal shares of episodes at ε falling evenly from 1 to the medium one's.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rl.dataset.replay import replay_episodes
 from rl.dataset.rollouts import rollout
 from rl.dataset.schema import FORMAT, VERSION, Dataset, DatasetError, pad_and_join
 from study.world.config import ScenarioConfig, load_scenario, scenario_to_toml
 from study.world.evaluate import evaluate, mean_metrics
-from study.world.policies import RandomPolicy
+from study.world.policies import Policy, RandomPolicy
 from study.world.seeding import DATASET_REFERENCE_OFFSET, episode_seeds
 
 NOISE_STD = 0.3
-MEDIUM_FRACTION = 1 / 3
+MEDIUM_TARGET = 40.0  # the medium policy's normalised return: D4RL's "about a third" and more
+MEDIUM_BISECTIONS = 7  # ε to 1/128: a step in ε moves the return by about a point
+MEDIUM_REPLAY_LEVELS = 5  # ε = 1, …, ε_medium: the stages of the improving agent
 MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "expert": (("expert", 1.0),),
     "noisy": (("noisy", 1.0),),
     "medium": (("medium", 1.0),),
     "random": (("random", 1.0),),
     "replay": (("replay", 1.0),),
+    "medium-replay": (("medium-replay", 1.0),),
     "medium-expert": (("medium", 0.5), ("expert", 0.5)),
 }
+MEDIUM_SOURCES = ("medium", "medium-replay")
+
+
+def uses_medium(mixture: str) -> bool:
+    """Whether the mixture rolls out the calibrated medium policy (so ``medium_target``
+    determines its data)."""
+    return any(source in MEDIUM_SOURCES for source, _ in MIXTURES[mixture])
+
+
+class EpsilonRandomPolicy:
+    """``base``'s action, except that each AUV's is replaced, with probability ``epsilon``
+    each step, by a uniform random one (its own seeded generator)."""
+
+    def __init__(self, base: Policy, epsilon: float, seed: int) -> None:
+        self.base = base
+        self.epsilon = epsilon
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        actions = np.asarray(self.base.act(observations), dtype=float)
+        # Both draws every step, whatever ε: the same seed gives the same random numbers at
+        # every ε, so the return falls smoothly as ε grows and the bisection converges.
+        replace = self.rng.random(actions.shape[:-1]) < self.epsilon
+        random_actions = self.rng.uniform(-1.0, 1.0, size=actions.shape)
+        return np.where(replace[..., None], random_actions, actions)
+
+
+def normalised(value: float, references: dict[str, float]) -> float:
+    """100·(R − R_random)/(R_expert − R_random): 0 is the random policy, 100 the expert."""
+    return 100.0 * (value - references["random"]) / (references["expert"] - references["random"])
+
+
+def calibrate_medium(config: ScenarioConfig, models: list, seed: int, seeds: Sequence[int],
+                     references: dict[str, float], target: float = MEDIUM_TARGET
+                     ) -> tuple[float, float]:
+    """The ε whose ε-random expert scores nearest ``target`` normalised on ``seeds``, found
+    by bisection (the return falls as ε grows), and that score."""
+    from rl.expert import ExpertPolicy
+
+    def score(epsilon: float) -> float:
+        policy = EpsilonRandomPolicy(ExpertPolicy(models), epsilon, seed)
+        return normalised(mean_metrics(evaluate(config, policy, seeds))["cumulative_reward"],
+                          references)
+
+    return bisect_epsilon(score, target)
+
+
+def bisect_epsilon(score: Callable[[float], float], target: float,
+                   steps: int = MEDIUM_BISECTIONS) -> tuple[float, float]:
+    """Of the ε ∈ (0, 1) a bisection for ``score(ε) = target`` probes (score falling in ε),
+    the one scoring nearest the target, and its score."""
+    low, high = 0.0, 1.0  # ε scoring above the target, ε scoring below it
+    tried: list[tuple[float, float]] = []
+    for _ in range(steps):
+        middle = (low + high) / 2
+        tried.append((middle, score(middle)))
+        if tried[-1][1] > target:
+            low = middle
+        else:
+            high = middle
+    return min(tried, key=lambda probe: abs(probe[1] - target))
 
 
 def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int = 0,
-            max_worlds: int = 256, reward_relabel=None, reward_name: str = "built-in"
-            ) -> Dataset:
+            max_worlds: int = 256, reward_relabel=None, reward_name: str = "built-in",
+            medium_target: float = MEDIUM_TARGET) -> Dataset:
     """Roll the expert of a MAISAC run out into a dataset of the named mixture; with
-    ``reward_relabel`` the rewards are the designed reward ``reward_name``'s (see rollout)."""
+    ``reward_relabel`` the rewards are the designed reward ``reward_name``'s (see rollout).
+    ``medium_target``: the normalised return the medium policy is calibrated to."""
     import torch
 
     from rl.expert import ExpertPolicy, file_sha256
@@ -43,6 +121,14 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     torch.manual_seed(seed)
     models = _load_models(expert_path)
     seeds_all = episode_seeds(seed, episodes)
+    reference_seeds = episode_seeds(seed + DATASET_REFERENCE_OFFSET, min(episodes, 10))
+    expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
+    random_return = mean_metrics(evaluate(config, RandomPolicy(seed), reference_seeds))
+    references = {"expert": expert_return["cumulative_reward"],
+                  "random": random_return["cumulative_reward"]}
+    medium_epsilon, medium_score = (
+        calibrate_medium(config, models, seed, reference_seeds, references, medium_target)
+        if uses_medium(mixture) else (float("nan"), float("nan")))
     parts, described, offset = [], [], 0
     for source, share in MIXTURES[mixture]:
         count = episodes - offset if source == MIXTURES[mixture][-1][0] else round(share * episodes)
@@ -60,13 +146,27 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
             described.append({"source": "replay", "episodes": int(parts[-1]["lengths"].size),
                               "checkpoint": latest})
             continue
-        policy, note = _source_policy(source, models, run_dir, info, seed)
+        if source == "medium-replay":
+            levels = np.linspace(1.0, medium_epsilon, MEDIUM_REPLAY_LEVELS)
+            shares = np.array_split(np.asarray(seeds), MEDIUM_REPLAY_LEVELS)
+            for level, (epsilon, level_seeds) in enumerate(zip(levels, shares, strict=True)):
+                if level_seeds.size:
+                    policy = EpsilonRandomPolicy(ExpertPolicy(models), float(epsilon),
+                                                 seed + level)
+                    parts.append(rollout(config, policy, level_seeds.tolist(), max_worlds,
+                                         reward_relabel))
+            described.append({"source": source, "episodes": count,
+                              "epsilons": [float(e) for e in levels],
+                              "medium_normalised_return": medium_score})
+            continue
+        if source == "medium":
+            policy = EpsilonRandomPolicy(ExpertPolicy(models), medium_epsilon, seed)
+            note = {"epsilon": medium_epsilon, "medium_normalised_return": medium_score}
+        else:
+            policy, note = _source_policy(source, models, seed)
         parts.append(rollout(config, policy, seeds, max_worlds, reward_relabel))
         described.append({"source": source, "episodes": count, **note})
     arrays = pad_and_join(parts)
-    reference_seeds = episode_seeds(seed + DATASET_REFERENCE_OFFSET, min(episodes, 10))
-    expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
-    random_return = mean_metrics(evaluate(config, RandomPolicy(seed), reference_seeds))
     metadata = {
         "format": FORMAT,
         "version": VERSION,
@@ -80,10 +180,12 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
         "collection_seed": seed,
         "expert_sha256": info["sha256"],
         "expert_steps": info["steps"],
-        "reference_returns": {"expert": expert_return["cumulative_reward"],
-                              "random": random_return["cumulative_reward"],
+        "reference_returns": {**references,
                               "episode_seeds": reference_seeds,
                               "what": "mean over AUVs of each AUV's undiscounted return"},
+        # The data's own quality on the same scale (the paper's reward, from the recorded
+        # terms): the rung a dataset is, measured rather than named.
+        "normalised_return": data_normalised_return(arrays, references),
         "expert_files_sha256": file_sha256(sorted(expert_path.glob("agent*.zip"))),
     }
     return Dataset(arrays, metadata)
@@ -132,7 +234,7 @@ def _load_models(folder: Path) -> list:
                            f"{detail})") from None
 
 
-def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: int):
+def _source_policy(source: str, models: list, seed: int):
     from rl.expert import ExpertPolicy
 
     if source == "expert":
@@ -142,12 +244,18 @@ def _source_policy(source: str, models: list, run_dir: Path, info: dict, seed: i
             "noise_std": NOISE_STD}
     if source == "random":
         return RandomPolicy(seed), {}
-    if source == "medium":
-        folders = sorted((run_dir / "checkpoints").glob("step_*[0-9]"))
-        if not folders:
-            raise DatasetError(f"{run_dir}: no checkpoints, so no partially trained policy")
-        wanted = MEDIUM_FRACTION * info["steps"]
-        folder = min(folders, key=lambda f: abs(int(f.name[5:]) - wanted))
-        return ExpertPolicy(_load_models(folder), deterministic=False), {
-            "checkpoint": folder.name}
     raise DatasetError(f"unknown source '{source}'")
+
+
+def data_normalised_return(arrays: dict[str, np.ndarray], references: dict[str, float]
+                           ) -> float | None:
+    """The dataset's mean return per AUV under the paper's reward (the sum of its recorded
+    reward terms, Eqs. 15-19), normalised; None where the terms are unknown (replay)."""
+    from rl.dataset.schema import TERM_KEYS
+
+    terms = np.stack([arrays[key] for key in TERM_KEYS]).astype(np.float64)
+    valid = np.arange(terms.shape[2])[None, :] < arrays["lengths"][:, None]  # [E, T]
+    if np.isnan(terms[:, valid]).any():
+        return None
+    returns = np.where(valid[None, :, :, None], terms, 0.0).sum(axis=(0, 2))  # [E, N]
+    return normalised(float(returns.mean()), references)

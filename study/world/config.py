@@ -257,11 +257,12 @@ def read_toml(path: Path, kind: str = "scenario", hint: str = "") -> dict[str, A
         raise ConfigError(f"{path}: invalid TOML: {err}") from None
 
 
-def _deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+def deep_merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``update`` laid over ``base``: tables merge key by key, anything else replaces."""
     merged = dict(base)
     for key, value in update.items():
         if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
-            merged[key] = _deep_merge(dict(merged[key]), value)
+            merged[key] = deep_merge(dict(merged[key]), value)
         else:
             merged[key] = value
     return merged
@@ -272,7 +273,7 @@ def _nest(overrides: Mapping[str, Any]) -> dict[str, Any]:
     nested: dict[str, Any] = {}
     for key, value in overrides.items():
         parts = key.replace("__", ".").split(".")
-        nested = _deep_merge(nested, _build_nested(parts, value))
+        nested = deep_merge(nested, _build_nested(parts, value))
     return nested
 
 
@@ -398,7 +399,7 @@ def load_scenario(
             )
         base = read_toml(path)
         source = str(path) if path.parent != PRESET_DIR else text
-    merged = _deep_merge(base, _nest(overrides)) if overrides else base
+    merged = deep_merge(base, _nest(overrides)) if overrides else base
     return scenario_from_dict(merged, source)
 
 

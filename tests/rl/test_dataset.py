@@ -14,7 +14,10 @@ from rl.dataset import (
     MIXTURES,
     TERM_KEYS,
     DatasetError,
+    EpsilonRandomPolicy,
+    bisect_epsilon,
     collect,
+    data_normalised_return,
     export_minari,
     load_dataset,
     rollout,
@@ -117,7 +120,8 @@ def test_corrupted_or_truncated_files_are_refused_naming_the_file(expert_dataset
         load_dataset(forged)
 
 
-@pytest.mark.parametrize("mixture", ["noisy", "medium", "random", "replay", "medium-expert"])
+@pytest.mark.parametrize("mixture", ["noisy", "medium", "random", "replay", "medium-replay",
+                                     "medium-expert"])
 def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
     dataset = collect(expert_run, episodes=4, mixture=mixture, seed=0)
     loaded = load_dataset(save_dataset(dataset, tmp_path / f"{mixture}.npz"))
@@ -126,8 +130,53 @@ def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
     if mixture == "replay":  # rewards from the buffer, reward terms unknown
         assert np.isnan(loaded.arrays[TERM_KEYS[0]]).all()
         assert np.all(loaded.arrays["episode_seeds"] == -1)
-    if mixture == "medium":
-        assert loaded.metadata["parts"][0]["checkpoint"] == "step_0000000160"
+    if mixture == "replay":
+        assert loaded.metadata["normalised_return"] is None  # the terms are unknown
+    else:
+        assert np.isfinite(loaded.metadata["normalised_return"])
+    if mixture in ("medium", "medium-expert"):
+        medium = loaded.metadata["parts"][0]
+        assert 0 < medium["epsilon"] < 1 and np.isfinite(medium["medium_normalised_return"])
+    if mixture == "medium-replay":
+        part = loaded.metadata["parts"][0]
+        assert part["epsilons"][0] == 1.0 and part["epsilons"] == sorted(part["epsilons"],
+                                                                         reverse=True)
+
+
+def test_the_epsilon_random_policy_mixes_with_probability_epsilon():
+    class Constant:
+        def act(self, observations):
+            return np.full((*observations.shape[:-1], 2), 0.25)
+
+    observations = np.zeros((500, 4, 3))
+    assert np.all(EpsilonRandomPolicy(Constant(), 0.0, seed=1).act(observations) == 0.25)
+    everything = EpsilonRandomPolicy(Constant(), 1.0, seed=1).act(observations)
+    assert np.all(np.abs(everything) <= 1) and not np.any(everything == 0.25)
+    mixed = EpsilonRandomPolicy(Constant(), 0.3, seed=1).act(observations)
+    replaced = np.any(mixed != 0.25, axis=-1)  # per AUV: both components replaced together
+    assert np.all(np.any(mixed == 0.25, axis=-1) != replaced)
+    assert 0.25 < replaced.mean() < 0.35
+    # The same seed draws the same numbers at every ε: ε only moves the threshold.
+    again = EpsilonRandomPolicy(Constant(), 0.6, seed=1).act(observations)
+    assert np.all(again[replaced] == mixed[replaced])
+
+
+def test_the_bisection_finds_the_epsilon_of_the_target_score():
+    epsilon, score = bisect_epsilon(lambda e: 100.0 * (1.0 - e) ** 2, target=40.0, steps=7)
+    assert abs(epsilon - (1 - 0.4 ** 0.5)) <= 1 / 128 and abs(score - 40.0) < 2.0
+    assert bisect_epsilon(lambda e: 100.0 * (1.0 - e) ** 2, 40.0, steps=7) == (epsilon, score)
+
+
+def test_the_data_normalised_return_sums_the_recorded_terms_within_each_episode():
+    E, T, N = 2, 4, 2
+    arrays = {key: np.zeros((E, T, N), dtype=np.float32) for key in TERM_KEYS}
+    arrays["lengths"] = np.array([4, 2])
+    arrays[TERM_KEYS[1]][:] = 1.0  # one per step, every AUV
+    arrays[TERM_KEYS[0]][1, 2:] = np.nan  # padding: ignored
+    # Returns: 4 (episode 0) and 2 (episode 1), mean 3; references 1 and 5: 50.
+    assert data_normalised_return(arrays, {"random": 1.0, "expert": 5.0}) == 50.0
+    arrays[TERM_KEYS[0]][0, 0, 0] = np.nan  # an unknown term inside an episode
+    assert data_normalised_return(arrays, {"random": 1.0, "expert": 5.0}) is None
 
 
 def test_minari_export_loads_with_minari(expert_dataset, tmp_path, monkeypatch):

@@ -58,7 +58,7 @@ def finished(tmp_path_factory):
 
 
 def test_presets_load_and_validate():
-    for preset in ("smoke", "quick", "paper"):
+    for preset in ("smoke", "quick", "paper", "hard"):
         config = load_study(preset)
         assert config.name == preset
         assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan",
@@ -73,9 +73,44 @@ def test_presets_load_and_validate():
     assert set(ladder.scenarios) == {"calm", "turbulent"}
 
 
+def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
+    hard, quick = load_study("hard"), load_study("quick")
+    assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
+    different = {"name", "scenarios"}
+    assert ({k: v for k, v in hard.model_dump().items() if k not in different}
+            == {k: v for k, v in quick.model_dump().items() if k not in different})
+
+
+def test_a_base_lays_the_preset_under_the_file_table_by_table(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('base = "quick"\nname = "mine"\nseeds = [4]\n'
+                    '[stages.maicql]\nsteps = 7\n')
+    mine, quick = load_study(path), load_study("quick")
+    assert mine.name == "mine" and mine.seeds == (4,)
+    assert mine.stages["maicql"]["steps"] == 7
+    # The rest of the stage's table, and every other stage, come from the base.
+    assert ({k: v for k, v in mine.stages["maicql"].items() if k != "steps"}
+            == {k: v for k, v in quick.stages["maicql"].items() if k != "steps"})
+    assert mine.stages["expert"] == quick.stages["expert"] and mine.reward == quick.reward
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('base = "nonsense"\nname = "x"\n', "must name a study preset"),
+    ('base = 3\nname = "x"\n', "must name a study preset"),
+    ('base = "quick"\n', "must set its own name"),
+])
+def test_a_bad_base_is_one_line(tmp_path, text, message):
+    path = tmp_path / "mine.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_study(path)
+
+
 @pytest.mark.parametrize(("fields", "message"), [
     ({"methods": ("MAICQL", "nonsense")}, "unknown method 'nonsense'"),
     ({"stages": {"expert": {"stepz": 3}}}, "stepz"),
+    ({"stages": {"dataset": {"medium_target": 100}}}, "medium_target: must be a number "
+     "between 0 and 100"),
     ({"stages": {"maicql": {"precision": "fp8"}}}, "precision"),
     ({"stages": {"maicql": {"cql_weight": -1.0}}}, "cql_weight must be a finite number >= 0"),
     ({"stages": {"maicql": {"actor_lr": 0}}}, "actor_lr must be a finite number > 0"),
@@ -176,6 +211,14 @@ def test_a_ladder_study_reports_every_learner_on_every_mixture(tmp_path):
     assert per_seed["normalised_score"].notna().all()
     text = (out / "report.md").read_text()
     assert "The data ladder" in text and "figures/ladder.png" in text
+    # Each mixture's row names the data's own normalised return, as its metadata stores it.
+    from rl.dataset import read_metadata
+
+    stored = {j.mixture: read_metadata(Path(j.folder) / "dataset.npz")["normalised_return"]
+              for j in load_results(tmp_path / "runs" / config.name).jobs.itertuples()
+              if j.stage == "dataset"}
+    assert "| Data (normalised) |" in text
+    assert f"| `random` | {stored['random']:.2f} ({stored['random']:.2f}–" in text
     assert (out / "figures" / "ladder.png").stat().st_size > 1000
     # Table I shows the learners trained on the expert mixture only: one row each.
     table_i = text.split("### Scenario `calm`")[1].split("###")[0]
@@ -234,6 +277,18 @@ def test_a_changed_default_changes_the_keys_of_the_jobs_that_read_it_and_only_th
         "evaluate MAISAC / calm / seed 0", "evaluate BC / calm / seed 0"}
     with changed_default(IQLConfig, "actor_lr", 1e-3):  # a learner the study does not run
         assert _keys(tiny_study(), tmp_path) == base
+
+
+def test_the_medium_target_is_in_the_keys_of_the_mixtures_that_use_it_only(tmp_path):
+    ladder = {"methods": ("BC",), "mixtures": ("expert", "medium", "medium-replay", "replay")}
+    stages = {**TINY_STAGES, "dataset": {**TINY_STAGES.get("dataset", {}),
+                                         "medium_target": 25.0}}
+    base = _keys(tiny_study(**ladder), tmp_path)
+    changed = _keys(tiny_study(**ladder, stages=stages), tmp_path)
+    different = {label for label in base if base[label] != changed[label]}
+    assert different == {f"{stage} / calm / {mixture} / seed 0"
+                         for stage in ("dataset", "bc", "evaluate BC")
+                         for mixture in ("medium", "medium-replay")}
 
 
 def test_a_result_version_changes_the_keys_of_its_jobs_and_downstream(tmp_path, monkeypatch):
