@@ -15,14 +15,22 @@ When several groups are pooled (e.g. both scenarios in one aggregate) each group
 stratum and is resampled separately, keeping its size, so no group's weight changes between
 bootstrap replicates: rliable's stratified bootstrap, with the groups as its tasks. Within one
 group with a single seed the procedure reduces to an episode bootstrap.
+
+Beside the IQM, pairs of methods get their probability of improvement P(X > Y) (Agarwal et al.
+2021, and rliable's ``probability_of_improvement``): the probability that a score drawn from X
+beats one drawn from Y, a tie counting one half, i.e. the Mann-Whitney U statistic divided by
+the number of pairs, averaged over the tasks (here the groups). Its interval resamples X and Y
+independently, each seeds then episodes within each group, as for the IQM (rliable's
+stratified independent bootstrap, one level deeper).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
+from scipy.stats import rankdata
 
 DEFAULT_REPLICATES = 2000
 
@@ -31,6 +39,9 @@ class Interval(NamedTuple):
     point: float
     low: float
     high: float
+
+
+NAN_INTERVAL = Interval(float("nan"), float("nan"), float("nan"))
 
 
 def iqm(scores: np.ndarray, axis: int | None = None) -> np.ndarray | float:
@@ -47,6 +58,20 @@ def iqm(scores: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     middle = data[..., cut:n - cut]
     result = middle.mean(axis=-1)
     return float(result) if result.ndim == 0 else result
+
+
+def _as_groups(groups: Sequence[np.ndarray]) -> list[np.ndarray]:
+    arrays = [np.atleast_2d(np.asarray(g, dtype=float)) for g in groups]
+    if not arrays or any(a.size == 0 for a in arrays):
+        raise ValueError("need at least one non-empty group")
+    return arrays
+
+
+def _percentile_interval(point: float, estimates: np.ndarray, level: float) -> Interval:
+    """The point estimate with the central ``level`` of its bootstrap replicates."""
+    tail = (1.0 - level) / 2.0
+    low, high = np.quantile(estimates, [tail, 1.0 - tail])
+    return Interval(float(point), float(low), float(high))
 
 
 def _resample_group(scores: np.ndarray, replicates: int, rng: np.random.Generator) -> np.ndarray:
@@ -69,15 +94,80 @@ def bootstrap_iqm(
     NaN scores (a metric a method does not have) give a NaN interval; a fixed ``seed`` makes
     the interval reproducible.
     """
-    arrays = [np.atleast_2d(np.asarray(g, dtype=float)) for g in groups]
-    if not arrays or any(a.size == 0 for a in arrays):
-        raise ValueError("bootstrap_iqm needs at least one non-empty group")
+    arrays = _as_groups(groups)
     pooled = np.concatenate([a.ravel() for a in arrays])
     if np.isnan(pooled).any():
-        return Interval(float("nan"), float("nan"), float("nan"))
+        return NAN_INTERVAL
     rng = np.random.default_rng(seed)
     samples = np.concatenate([_resample_group(a, replicates, rng) for a in arrays], axis=1)
-    estimates = iqm(samples, axis=1)
-    tail = (1.0 - level) / 2.0
-    low, high = np.quantile(estimates, [tail, 1.0 - tail])
-    return Interval(float(iqm(pooled)), float(low), float(high))
+    return _percentile_interval(iqm(pooled), iqm(samples, axis=1), level)
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray | float:
+    """P(X > Y) of the scores along the last axis of ``x`` [..., n] and ``y`` [..., m]: the
+    share of the n·m pairs (x_i, y_j) with x_i > y_j, a tie counting one half.
+
+    That share is U_X / (n·m), U_X the Mann-Whitney statistic, and U_X = (rank sum of the
+    x's in the pooled scores) − n(n+1)/2 with tied scores given their mean rank; counting it
+    from ranks costs a sort of n + m scores, not n·m comparisons, which the bootstrap repeats.
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n, m = x.shape[-1], y.shape[-1]
+    if n == 0 or m == 0:
+        raise ValueError("probability_of_improvement of no scores")
+    ranks = rankdata(np.concatenate([x, y], axis=-1), axis=-1)  # method "average": ties ½
+    u_x = ranks[..., :n].sum(axis=-1) - n * (n + 1) / 2
+    result = u_x / (n * m)
+    return float(result) if result.ndim == 0 else result
+
+
+def bootstrap_improvement(
+    x_groups: Sequence[np.ndarray],
+    y_groups: Sequence[np.ndarray],
+    level: float = 0.95,
+    replicates: int = DEFAULT_REPLICATES,
+    seed: int = 0,
+) -> Interval:
+    """P(X > Y) averaged over the groups (tasks; the k-th of ``x_groups`` against the k-th of
+    ``y_groups``, each [seeds, episodes]) and its percentile-bootstrap interval.
+
+    X and Y are resampled independently (they are separate training runs), each seeds then
+    episodes within each group; NaN scores give a NaN interval; a fixed ``seed`` makes the
+    interval reproducible.
+    """
+    xs, ys = _as_groups(x_groups), _as_groups(y_groups)
+    if len(xs) != len(ys):
+        raise ValueError(f"{len(xs)} groups of X against {len(ys)} of Y")
+    if any(np.isnan(a).any() for a in (*xs, *ys)):
+        return NAN_INTERVAL
+    pairs = list(zip(xs, ys, strict=True))
+    point = np.mean([probability_of_improvement(x.ravel(), y.ravel()) for x, y in pairs])
+    rng = np.random.default_rng(seed)
+    estimates = np.mean([probability_of_improvement(_resample_group(x, replicates, rng),
+                                                    _resample_group(y, replicates, rng))
+                         for x, y in pairs], axis=0)
+    return _percentile_interval(point, estimates, level)
+
+
+def improvement_matrix(
+    scores: Mapping[str, Sequence[np.ndarray]],
+    level: float = 0.95,
+    replicates: int = DEFAULT_REPLICATES,
+    seed: int = 0,
+) -> dict[tuple[str, str], Interval]:
+    """(X, Y) → P(X > Y) with its interval for every ordered pair of distinct names of
+    ``scores`` (name → its groups, in the same group order for every name).
+
+    Each unordered pair is bootstrapped once, X before Y in ``scores``' order, and P(Y > X) is
+    its mirror 1 − P(X > Y) with the interval [1 − high, 1 − low] (same replicates): the two
+    cells of a pair always agree, and a pair's interval does not depend on which other names
+    are in the matrix.
+    """
+    names = list(scores)
+    matrix: dict[tuple[str, str], Interval] = {}
+    for i, x in enumerate(names):
+        for y in names[i + 1:]:
+            p = bootstrap_improvement(scores[x], scores[y], level, replicates, seed)
+            matrix[(x, y)] = p
+            matrix[(y, x)] = Interval(1.0 - p.point, 1.0 - p.high, 1.0 - p.low)
+    return matrix

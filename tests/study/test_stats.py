@@ -1,4 +1,5 @@
-"""The study's aggregate statistics: IQM and the two-level stratified bootstrap."""
+"""The study's aggregate statistics: IQM, probability of improvement and the two-level
+stratified bootstrap."""
 
 import math
 
@@ -6,7 +7,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from study.stats import bootstrap_iqm, iqm
+from study.stats import (
+    bootstrap_improvement,
+    bootstrap_iqm,
+    improvement_matrix,
+    iqm,
+    probability_of_improvement,
+)
 
 
 def test_iqm_trims_a_quarter_from_each_end():
@@ -63,3 +70,95 @@ def test_nan_scores_give_a_nan_interval():
 def test_no_scores_is_an_error():
     with pytest.raises(ValueError, match="non-empty"):
         bootstrap_iqm([np.empty((0, 3))])
+
+
+# ------------------------------------------------------------------ probability of improvement
+
+
+def test_probability_of_improvement_counts_pairs_with_ties_as_half():
+    # x = 3 beats 1 and 2 and ties 3; x = 4 beats all three: (2 + ½ + 3) / 6 pairs.
+    assert probability_of_improvement([3.0, 4.0], [1.0, 2.0, 3.0]) == pytest.approx(5.5 / 6)
+    # Below, tied, above: 0 + ½ + 1 of 3 pairs.
+    assert probability_of_improvement([1.0, 2.0, 3.0], [2.0]) == pytest.approx(0.5)
+    assert probability_of_improvement([5.0, 6.0], [1.0, 2.0]) == 1.0
+    assert probability_of_improvement([1.0, 2.0], [5.0, 6.0]) == 0.0
+
+
+def test_probability_of_improvement_is_the_normalised_mann_whitney_u():
+    rng = np.random.default_rng(3)
+    x, y = rng.integers(0, 5, size=12).astype(float), rng.integers(0, 5, size=7).astype(float)
+    u = stats.mannwhitneyu(x, y).statistic  # scipy's U of x counts ties one half
+    assert probability_of_improvement(x, y) == pytest.approx(u / (12 * 7))
+
+
+def test_probability_of_improvement_along_the_last_axis_equals_a_pair_count():
+    rng = np.random.default_rng(4)
+    x = rng.integers(0, 4, size=(6, 9)).astype(float)  # small integers: many ties
+    y = rng.integers(0, 4, size=(6, 5)).astype(float)
+    counted = [np.mean((a[:, None] > b[None, :]) + 0.5 * (a[:, None] == b[None, :]))
+               for a, b in zip(x, y, strict=True)]
+    assert np.allclose(probability_of_improvement(x, y), counted)
+
+
+def test_probability_of_improvement_is_symmetric():
+    rng = np.random.default_rng(5)
+    x, y = rng.integers(0, 3, size=10).astype(float), rng.normal(1, 1, size=8).round()
+    assert probability_of_improvement(x, y) + probability_of_improvement(y, x) == (
+        pytest.approx(1.0))
+
+
+def test_bootstrap_improvement_is_reproducible_and_contains_the_point():
+    rng = np.random.default_rng(6)
+    x, y = rng.normal(1.0, 1.0, size=(3, 10)), rng.normal(0.0, 1.0, size=(3, 10))
+    first = bootstrap_improvement([x], [y], seed=7)
+    assert first == bootstrap_improvement([x], [y], seed=7)
+    assert 0.0 <= first.low <= first.point <= first.high <= 1.0
+    assert first.point == pytest.approx(probability_of_improvement(x.ravel(), y.ravel()))
+
+
+def test_separated_and_identical_scores_give_zero_width_intervals():
+    low, high = np.zeros((3, 10)), np.ones((3, 10))
+    assert bootstrap_improvement([high], [low]) == (1.0, 1.0, 1.0)
+    assert bootstrap_improvement([low], [low]) == (0.5, 0.5, 0.5)  # every pair a tie
+
+
+def test_improvement_averages_over_tasks_and_keeps_each_task():
+    """X beats Y on one task and loses on the other: 0.5 in every replicate, since each task
+    is resampled on its own (pooling the tasks' scores would not give 0.5 here)."""
+    x = [np.full((3, 10), 10.0), np.full((3, 10), 0.0)]
+    y = [np.full((3, 10), 5.0), np.full((3, 10), 100.0)]
+    assert bootstrap_improvement(x, y) == (0.5, 0.5, 0.5)
+
+
+def test_seed_spread_shows_in_the_improvement_interval():
+    """One seed of X far above Y and one far below: P is ½, but the replicates that draw one
+    seed twice give 0 or 1, so the interval spans nearly everything."""
+    rng = np.random.default_rng(8)
+    y = rng.normal(0.0, 0.1, size=(2, 20))
+    x = rng.normal(0.0, 0.1, size=(2, 20)) + np.array([[5.0], [-5.0]])
+    interval = bootstrap_improvement([x], [y])
+    assert interval.point == pytest.approx(0.5)
+    assert interval.low < 0.05 and interval.high > 0.95
+
+
+def test_improvement_matrix_mirrors_each_pair_and_ignores_the_others():
+    rng = np.random.default_rng(9)
+    scores = {name: [rng.normal(mean, 1.0, size=(3, 8))] for name, mean in
+              (("A", 1.0), ("B", 0.0), ("C", 0.5))}
+    matrix = improvement_matrix(scores, seed=3)
+    assert set(matrix) == {(x, y) for x in scores for y in scores if x != y}
+    for (x, y), p in matrix.items():
+        q = matrix[(y, x)]
+        assert p.point + q.point == pytest.approx(1.0)
+        assert (p.low, p.high) == pytest.approx((1.0 - q.high, 1.0 - q.low))
+    # A pair's interval is its own bootstrap, whatever else is in the matrix.
+    assert matrix[("A", "B")] == bootstrap_improvement(scores["A"], scores["B"], seed=3)
+    assert matrix[("A", "C")] == improvement_matrix({"A": scores["A"], "C": scores["C"]},
+                                                    seed=3)[("A", "C")]
+
+
+def test_improvement_of_nan_scores_is_nan_and_groups_must_pair_up():
+    assert all(math.isnan(v) for v in bootstrap_improvement([np.array([[1.0, math.nan]])],
+                                                            [np.ones((1, 2))]))
+    with pytest.raises(ValueError, match="groups"):
+        bootstrap_improvement([np.ones((1, 2))], [np.ones((1, 2))] * 2)
