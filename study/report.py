@@ -15,11 +15,13 @@ from __future__ import annotations
 import base64
 import csv
 import html
+import itertools
 import json
 import math
 import platform
 import re
 import shutil
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -33,9 +35,11 @@ from study.results import (
     PER_SEED_COLUMNS,
     StudyResults,
     load_results,
+    score_matrix,
     slug,
     write_frame,
 )
+from study.stats import Interval, improvement_matrix
 from study.world.config import load_scenario
 from study.world.io import copy_file_atomic, csv_text, write_text_atomic
 from study.world.metrics import METRIC_NAMES
@@ -330,6 +334,131 @@ def ranking_note(table, methods: list[str], scenario: str) -> str:
             "and so rewards repairing early, which Eq. 10 does not pay for.")
 
 
+# ------------------------------------------------------------------ probability of improvement
+
+
+LEARNERS = (*ONLINE_LEARNERS, *OFFLINE_LEARNERS)  # the trained methods: the matrix's rows
+SCRIPTED_REFERENCES = ("greedy controller", REFERENCE_METHOD)  # columns only, for reference
+PAPER_ORDER = ("MAICQL", "MAISAC", "BC", "GAIL")  # Table I's repair rates, best first
+ORDER_METRICS = {"net_profit": "net profit (the study's main metric)",
+                 "repair_rate": "repair rate (Table I's column)"}
+
+Matrix = dict[tuple[str, str], Interval]
+
+
+def improvement_on(episodes: pd.DataFrame, methods: Sequence[str], scenarios: Sequence[str],
+                   metric: str) -> Matrix:
+    """P(X > Y) of ``metric`` for every ordered pair of ``methods`` that were evaluated in all
+    of ``scenarios``, averaged over those scenarios (rliable's tasks): each score is one
+    evaluation episode, resampled seeds then episodes (``study.stats``)."""
+    present = [m for m in methods if all(
+        ((episodes["method"] == m) & (episodes["scenario"] == s)).any() for s in scenarios)]
+    scores = {m: [score_matrix(episodes[(episodes["method"] == m)
+                                        & (episodes["scenario"] == s)], metric)
+                  for s in scenarios] for m in present}
+    return improvement_matrix(scores)
+
+
+def _probability_text(p: Interval) -> str:
+    return "–" if math.isnan(p.point) else f"{p.point:.2f} [{p.low:.2f}, {p.high:.2f}]"
+
+
+def _probability_cell(p: Interval) -> str:
+    told_apart = p.low > 0.5 or p.high < 0.5  # False for NaN
+    return f"**{_probability_text(p)}**" if told_apart else _probability_text(p)
+
+
+def improvement_table(matrix: Matrix, methods: Sequence[str]) -> Table | None:
+    """Rows: the learners X; columns: the learners and the scripted references Y; each cell
+    P(X > Y) [95% interval], bold where the interval excludes ½."""
+    named = {name for pair in matrix for name in pair}
+    rows = [m for m in methods if m in LEARNERS and m in named]
+    columns = rows + [m for m in methods if m in SCRIPTED_REFERENCES and m in named]
+    if not rows or len(columns) < 2:
+        return None
+    return Table(("P(row > column)", *columns), tuple(
+        (x, *("–" if x == y else _probability_cell(matrix[(x, y)]) for y in columns))
+        for x in rows))
+
+
+def ordering_verdict(matrix: Matrix, order: Sequence[str]
+                     ) -> tuple[str, list[tuple[str, str, Interval]]]:
+    """Whether ``order[0] > order[1] > …`` holds, is contradicted or cannot be told apart, and
+    the adjacent pairs that say so. A pair holds when its interval of P(X > Y) lies above ½
+    and contradicts when it lies below; the ordering holds when every pair holds and is
+    contradicted when any pair contradicts it (a NaN interval tells nothing)."""
+    pairs = [(x, y, matrix[(x, y)]) for x, y in itertools.pairwise(order)]
+    against = [pair for pair in pairs if pair[2].high < 0.5]
+    if against:
+        return "is contradicted", against
+    unsure = [pair for pair in pairs if not pair[2].low > 0.5]
+    if unsure:
+        return "cannot be told apart at this sample size", unsure
+    return "holds", [min(pairs, key=lambda pair: pair[2].low)]
+
+
+def ordering_note(matrices: dict[str, Matrix], scenario: str) -> str:
+    """One line: the paper's ordering in ``scenario`` on each metric of ``matrices``."""
+    named = {name for matrix in matrices.values() for pair in matrix for name in pair}
+    order = [m for m in PAPER_ORDER if m in named]
+    if len(order) < 2:
+        return f"`{scenario}`: fewer than two of the paper's {', '.join(PAPER_ORDER)} here."
+    missing = [m for m in PAPER_ORDER if m not in order]
+    parts = []
+    for metric, matrix in matrices.items():
+        verdict, pairs = ordering_verdict(matrix, order)
+        said = "; ".join(f"P({x} > {y}) = {_probability_text(p)}" for x, y, p in pairs)
+        if verdict == "holds":
+            said = f"the least sure pair: {said}"
+        parts.append(f"by {ORDER_METRICS.get(metric, metric)} it **{verdict}** ({said})")
+    without = f" ({', '.join(missing)} not in this study)" if missing else ""
+    return (f"`{scenario}`: the paper's ordering {' > '.join(order)}{without}: "
+            f"{'; '.join(parts)}.")
+
+
+def _improvement_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
+    methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, *SCRIPTED_REFERENCES)]
+    if sum(m in LEARNERS for m in methods) < 2:
+        return []
+    episodes = runs.table_episodes
+    blocks: list[Block] = [
+        Heading(2, "Probability of improvement"),
+        Paragraph(
+            "P(X > Y) is the probability that one evaluation episode of the row's method "
+            "scores a higher net profit (Eq. 10) than one of the column's, a tie counting one "
+            "half (the normalised Mann-Whitney U statistic; Agarwal et al., NeurIPS 2021, and "
+            "rliable), over all episodes of all seeds; above 0.5 the row tends to beat the "
+            "column. The 95% interval resamples each method on its own, seeds then episodes "
+            "within each seed, like the IQM's; **bold**: the interval excludes 0.5. Rows are "
+            "the learners; the scripted controller and the plan are columns for reference. "
+            "The last table averages P over the scenarios (rliable's tasks)."),
+    ]
+    for scenario in scenarios:
+        table = improvement_table(improvement_on(episodes, methods, [scenario], "net_profit"),
+                                  methods)
+        if table is not None:
+            blocks += [Heading(3, f"Net profit, `{scenario}`"), table]
+    if len(scenarios) > 1:
+        table = improvement_table(improvement_on(episodes, methods, scenarios, "net_profit"),
+                                  methods)
+        if table is not None:
+            blocks += [Heading(3, "Net profit, mean over the scenarios"), table]
+    ranked = [m for m in PAPER_ORDER if m in methods]
+    if len(ranked) >= 2:
+        notes = tuple(ordering_note({metric: improvement_on(episodes, ranked, [s], metric)
+                                     for metric in ORDER_METRICS}, s) for s in scenarios)
+        blocks += [
+            Heading(3, "The paper's ordering"),
+            Paragraph("Table I orders the repair rate MAICQL > MAISAC > BC > GAIL. An adjacent "
+                      "pair holds when its interval of P(X > Y) lies above 0.5 and "
+                      "contradicts the ordering when it lies below; the ordering holds when "
+                      "every pair holds, is contradicted when any pair contradicts it, and "
+                      "otherwise cannot be told apart at this sample size."),
+            Bullets(notes),
+        ]
+    return blocks
+
+
 def _learning_curves(runs: StudyRuns, scenario: str, figures: Path, table) -> list[Block]:
     from study.figures import learning_curve_figure
 
@@ -532,6 +661,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Heading(3, "The two objectives' rankings (IQM)"),
         Bullets(tuple(ranking_note(table, _methods_in_order(runs), s) for s in scenarios)),
     ]
+    blocks += _improvement_section(runs, scenarios)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
         blocks += [

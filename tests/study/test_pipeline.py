@@ -426,7 +426,8 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     text = (out / "report.md").read_text()
     for needed in ("Table I", "paper's Table I", "Gap to the optimisation reference",
                    "Fig. 4", "Fig. 5", "Provenance", "git commit", "torch", "Training reward",
-                   "Machine: ", "CPU features"):
+                   "Machine: ", "CPU features", "Probability of improvement",
+                   "The paper's ordering"):
         assert needed in text, needed
     images = [re.search(r"\]\(([^)]+)\)$", line).group(1) for line in text.splitlines()
               if line.startswith("![")]
