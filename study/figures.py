@@ -6,6 +6,8 @@
   min-max band, against gradient steps;
 - ``metric_bars_figure``: each method's IQM with its confidence interval, per metric and
   scenario.
+- ``improvement_figure``: probabilities of improvement P(X > Y) with their intervals against
+  the line at ½, one panel per scenario.
 
 Figures are built on ``matplotlib.figure.Figure`` directly rather than through pyplot: no
 global backend or figure registry is touched, so importing this module changes nothing for
@@ -275,6 +277,45 @@ def metric_bars_figure(table: pd.DataFrame | Iterable[Mapping[str, Any]], path: 
     fig.legend(handles=[Line2D([], [], color=METHOD_COLORS[i % len(METHOD_COLORS)],
                                linewidth=6, label=m) for i, m in enumerate(methods)],
                loc="outside right center", fontsize=7, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------- probability of improvement
+
+
+TOLD_APART_COLOR = METHOD_COLORS[0]
+UNDECIDED_COLOR = "0.55"
+
+
+def improvement_figure(panels: Mapping[str, Sequence[tuple[str, float, float, float]]],
+                       path: Path, title: str = "") -> Path:
+    """One panel per key of ``panels`` (e.g. a scenario), one row per (label, P, low, high),
+    top to bottom: the point and its interval against the dashed line at ½, in colour where
+    the interval excludes ½ and grey where it does not. A NaN P leaves its row empty."""
+    if not panels or not any(panels.values()):
+        raise ValueError("improvement_figure needs at least one probability")
+    labels = list(dict.fromkeys(row[0] for rows in panels.values() for row in rows))
+    fig = Figure(figsize=(1.6 + 2.6 * len(panels), 0.9 + 0.28 * len(labels)), dpi=DPI,
+                 layout="constrained")
+    axes = fig.subplots(1, len(panels), sharey=True, squeeze=False).ravel()
+    for ax, (name, rows) in zip(axes, panels.items(), strict=True):
+        for label, point, low, high in rows:
+            if not math.isfinite(point):
+                continue
+            y = labels.index(label)
+            color = TOLD_APART_COLOR if low > 0.5 or high < 0.5 else UNDECIDED_COLOR
+            ax.plot([low, high], [y, y], color=color, linewidth=3, solid_capstyle="butt")
+            ax.plot([point], [y], marker="|", color="black", markersize=9)
+        ax.axvline(0.5, color="black", linestyle="--", linewidth=0.8)
+        ax.set_xlim(0.0, 1.0)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("P(X > Y)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(labels)), labels)
+    axes[0].set_ylim(len(labels) - 0.5, -0.5)  # the first row on top
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)

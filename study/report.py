@@ -7,7 +7,9 @@ self-contained ``report.html`` (the same content, images embedded), ``recordings
 and the configs that made it (``study.toml``, ``scenarios/*.toml``).
 
 Tables give the interquartile mean over all evaluation episodes of all seeds with a 95%
-two-level bootstrap interval (``study.stats``).
+two-level bootstrap interval (``study.stats``), and each pair of learners' probability of
+improvement P(X > Y) of net profit with its interval, with a line per scenario on whether the
+paper's ordering holds (docs/design.md, "Statistics").
 """
 
 from __future__ import annotations
@@ -416,7 +418,9 @@ def ordering_note(matrices: dict[str, Matrix], scenario: str) -> str:
             f"{'; '.join(parts)}.")
 
 
-def _improvement_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
+def _improvement_section(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[Block]:
+    from study.figures import improvement_figure
+
     methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, *SCRIPTED_REFERENCES)]
     if sum(m in LEARNERS for m in methods) < 2:
         return []
@@ -433,16 +437,24 @@ def _improvement_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
             "the learners; the scripted controller and the plan are columns for reference. "
             "The last table averages P over the scenarios (rliable's tasks)."),
     ]
-    for scenario in scenarios:
-        table = improvement_table(improvement_on(episodes, methods, [scenario], "net_profit"),
-                                  methods)
-        if table is not None:
-            blocks += [Heading(3, f"Net profit, `{scenario}`"), table]
+    matrices = {f"`{s}`": improvement_on(episodes, methods, [s], "net_profit")
+                for s in scenarios}
     if len(scenarios) > 1:
-        table = improvement_table(improvement_on(episodes, methods, scenarios, "net_profit"),
-                                  methods)
+        matrices["mean over the scenarios"] = improvement_on(episodes, methods, scenarios,
+                                                             "net_profit")
+    for name, matrix in matrices.items():
+        table = improvement_table(matrix, methods)
         if table is not None:
-            blocks += [Heading(3, "Net profit, mean over the scenarios"), table]
+            blocks += [Heading(3, f"Net profit, {name}"), table]
+    learners = [m for m in methods if m in LEARNERS]
+    panels = {name.strip("`"): [(f"{x} > {y}", *matrix[(x, y)])
+                                for i, x in enumerate(learners) for y in learners[i + 1:]
+                                if (x, y) in matrix] for name, matrix in matrices.items()}
+    if any(panels.values()):
+        improvement_figure(panels, figures / "improvement.png",
+                           title="Probability of improvement, net profit")
+        blocks.append(Image("figures/improvement.png", "P(X > Y) of net profit for each pair "
+                            "of learners (bar: 95% interval; coloured where it excludes 0.5)."))
     ranked = [m for m in PAPER_ORDER if m in methods]
     if len(ranked) >= 2:
         notes = tuple(ordering_note({metric: improvement_on(episodes, ranked, [s], metric)
@@ -661,7 +673,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Heading(3, "The two objectives' rankings (IQM)"),
         Bullets(tuple(ranking_note(table, _methods_in_order(runs), s) for s in scenarios)),
     ]
-    blocks += _improvement_section(runs, scenarios)
+    blocks += _improvement_section(runs, scenarios, figures)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
         blocks += [

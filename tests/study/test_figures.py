@@ -11,6 +11,7 @@ from study.figures import (
     DPI,
     curve_band,
     draw_learning_curves,
+    improvement_figure,
     learning_curve_figure,
     metric_bars_figure,
     trajectory_figure,
@@ -162,3 +163,29 @@ def test_metric_bars_figure_names_a_missing_column(tmp_path):
     with pytest.raises(ValueError, match="low"):
         metric_bars_figure(rows, tmp_path / "bars.png")
     assert not (tmp_path / "bars.png").exists()
+
+
+def improvement_panels(shift: float = 0.0) -> dict[str, list[tuple[str, float, float, float]]]:
+    """Ten pairs of five methods, as a study's learners make; one NaN, one shifted interval."""
+    pairs = [f"{x} > {y}" for i, x in enumerate("ABCDE") for y in "ABCDE"[i + 1:]]
+    calm = [(label, 0.5 + k / 25, 0.3 + k / 25, 0.7 + k / 25) for k, label in enumerate(pairs)]
+    calm[0] = ("A > B", 0.8, 0.6 + shift, 0.9)
+    turbulent = [(label, 0.4, 0.2, 0.45) for label in pairs]
+    turbulent[1] = ("A > C", math.nan, math.nan, math.nan)
+    return {"calm": calm, "turbulent": turbulent}
+
+
+def test_improvement_figure_is_a_deterministic_png_with_a_panel_per_key(tmp_path):
+    first = improvement_figure(improvement_panels(), tmp_path / "a" / "p.png", "P(X > Y)")
+    again = improvement_figure(improvement_panels(), tmp_path / "b" / "p.png", "P(X > Y)")
+    width, _ = assert_small_png(first)
+    assert first.read_bytes() == again.read_bytes()
+    moved = improvement_figure(improvement_panels(0.05), tmp_path / "c" / "p.png", "P(X > Y)")
+    assert moved.read_bytes() != first.read_bytes()  # the interval is drawn
+    one = improvement_figure({"calm": improvement_panels()["calm"]}, tmp_path / "d" / "p.png")
+    assert width > assert_small_png(one)[0] + 2 * DPI  # a second panel
+
+
+def test_improvement_figure_needs_a_probability(tmp_path):
+    with pytest.raises(ValueError, match="at least one"):
+        improvement_figure({"calm": []}, tmp_path / "none.png")
