@@ -189,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     study = sub.add_parser("study", help="train, plan, evaluate every method x scenario x "
                            "seed, then write the report")
-    study.add_argument("--preset", default="quick", help="smoke, quick (default) or paper")
+    study.add_argument("--preset", default="quick",
+                       help="smoke, quick (default), hard, ladder or paper")
     study.add_argument("--config", default=None, help="a study TOML file (instead of a preset)")
     study.add_argument("--name", default=None, help="default: the preset's name")
     study.add_argument("--scenarios", default=None, help="comma-separated")

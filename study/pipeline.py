@@ -203,30 +203,27 @@ def _preset_text(name: str) -> str:
     return resources.files("study").joinpath("studies", f"{name}.toml").read_text("utf-8")
 
 
-def _study_data(source: str | Path, seen: tuple[str, ...] = ()) -> dict[str, Any]:
-    """A study file's table with its ``base`` preset's laid under it: a study that differs
-    from a preset in its scenarios alone says only that, and keeps the preset's learner
-    settings when they change. Tables merge key by key; the base's ``name`` is not inherited
-    (two studies must not share a runs folder)."""
+def _study_data(source: str | Path, seen: tuple[str, ...] = ()) -> tuple[dict[str, Any], bool]:
+    """A study file's table with its ``base`` preset's laid under it, and whether it had one:
+    a study that differs from a preset in its scenarios alone says only that, and keeps the
+    preset's learner settings when they change. Tables merge key by key; the base's ``name``
+    is not inherited (two studies must not share a runs folder)."""
     label = str(source)
     if label in STUDY_PRESETS:
         data = tomllib.loads(_preset_text(label))
     else:
         data = read_toml(Path(source), "study", f" (presets: {', '.join(STUDY_PRESETS)})")
     if "base" not in data:
-        return data
+        return data, False
     base = data.pop("base")
     if not isinstance(base, str) or base not in STUDY_PRESETS:
         raise ConfigError(f"{label}: base = {base!r}: must name a study preset "
                           f"({', '.join(STUDY_PRESETS)})")
     if base in (*seen, label):
         raise ConfigError(f"{label}: base = {base!r} leads back to itself")
-    if "name" not in data:
-        raise ConfigError(f"{label}: a study with a base must set its own name (the base's "
-                          "would share its runs folder)")
-    inherited = _study_data(base, (*seen, label))
+    inherited, _ = _study_data(base, (*seen, label))
     inherited.pop("name", None)
-    return deep_merge(inherited, data)
+    return deep_merge(inherited, data), True
 
 
 def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
@@ -237,8 +234,11 @@ def load_study(source: str | Path | None = None, **fields: Any) -> StudyConfig:
     label = "study"
     if source is not None:
         label = str(source)
-        data = _study_data(source)
+        data, based = _study_data(source)
     data.update({k: v for k, v in fields.items() if v is not None})
+    if source is not None and based and "name" not in data:
+        raise ConfigError(f"{label}: a study with a base must set its own name (in the file "
+                          "or with --name: the base's would share its runs folder)")
     try:
         config = StudyConfig.model_validate(data)
     except ValidationError as err:

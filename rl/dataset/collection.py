@@ -69,8 +69,13 @@ class EpsilonRandomPolicy:
 
 
 def normalised(value: float, references: dict[str, float]) -> float:
-    """100·(R − R_random)/(R_expert − R_random): 0 is the random policy, 100 the expert."""
-    return 100.0 * (value - references["random"]) / (references["expert"] - references["random"])
+    """100·(R − R_random)/(R_expert − R_random): 0 is the random policy, 100 the expert;
+    ``DatasetError`` when the two references are equal (there is no scale)."""
+    scale = references["expert"] - references["random"]
+    if scale == 0:
+        raise DatasetError(f"the expert's and the random policy's reference returns are equal "
+                           f"({references['expert']}): no scale to normalise returns with")
+    return 100.0 * (value - references["random"]) / scale
 
 
 def calibrate_medium(config: ScenarioConfig, models: list, seed: int, seeds: Sequence[int],
@@ -134,6 +139,9 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
         count = episodes - offset if source == MIXTURES[mixture][-1][0] else round(share * episodes)
         seeds = seeds_all[offset:offset + count]
         offset += count
+        if not seeds:
+            raise DatasetError(f"mixture '{mixture}' needs at least {len(MIXTURES[mixture])} "
+                               f"episodes (one per part), got {episodes}")
         if source == "replay":
             pointer = run_dir / "checkpoints" / "latest"
             latest = pointer.read_text(encoding="utf-8").strip() if pointer.is_file() else ""
@@ -147,14 +155,14 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
                               "checkpoint": latest})
             continue
         if source == "medium-replay":
-            levels = np.linspace(1.0, medium_epsilon, MEDIUM_REPLAY_LEVELS)
-            shares = np.array_split(np.asarray(seeds), MEDIUM_REPLAY_LEVELS)
+            # Even steps in ε from random to the medium policy, as many as there are episodes
+            # up to MEDIUM_REPLAY_LEVELS, so the medium level itself is always rolled out.
+            levels = np.linspace(1.0, medium_epsilon, min(MEDIUM_REPLAY_LEVELS, len(seeds)))
+            shares = np.array_split(np.asarray(seeds), levels.size)
             for level, (epsilon, level_seeds) in enumerate(zip(levels, shares, strict=True)):
-                if level_seeds.size:
-                    policy = EpsilonRandomPolicy(ExpertPolicy(models), float(epsilon),
-                                                 seed + level)
-                    parts.append(rollout(config, policy, level_seeds.tolist(), max_worlds,
-                                         reward_relabel))
+                policy = EpsilonRandomPolicy(ExpertPolicy(models), float(epsilon), seed + level)
+                parts.append(rollout(config, policy, level_seeds.tolist(), max_worlds,
+                                     reward_relabel))
             described.append({"source": source, "episodes": count,
                               "epsilons": [float(e) for e in levels],
                               "medium_normalised_return": medium_score})

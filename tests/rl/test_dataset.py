@@ -143,6 +143,29 @@ def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
                                                                          reverse=True)
 
 
+def test_the_medium_rungs_are_reproducible_and_medium_replay_rolls_out_every_level(
+        expert_run):
+    first = collect(expert_run, episodes=5, mixture="medium-replay", seed=3)
+    again = collect(expert_run, episodes=5, mixture="medium-replay", seed=3)
+    for key, value in first.arrays.items():
+        assert np.array_equal(value, again.arrays[key], equal_nan=True), key
+    part = first.metadata["parts"][0]
+    assert len(part["epsilons"]) == 5 and part["epsilons"][0] == 1.0
+    # Up to the medium policy itself: the one the same collection calibrates (on as many
+    # reference episodes: min(episodes, 10)).
+    medium = collect(expert_run, episodes=5, mixture="medium", seed=3).metadata["parts"][0]
+    assert part["epsilons"][-1] == medium["epsilon"]
+    short = collect(expert_run, episodes=2, mixture="medium-replay", seed=3)
+    short_medium = collect(expert_run, episodes=2, mixture="medium", seed=3)
+    assert short.metadata["parts"][0]["epsilons"] == [
+        1.0, short_medium.metadata["parts"][0]["epsilon"]]
+
+
+def test_a_mixture_with_fewer_episodes_than_parts_is_one_line(expert_run):
+    with pytest.raises(DatasetError, match="needs at least 2 episodes"):
+        collect(expert_run, episodes=1, mixture="medium-expert", seed=0)
+
+
 def test_the_epsilon_random_policy_mixes_with_probability_epsilon():
     class Constant:
         def act(self, observations):
@@ -162,19 +185,28 @@ def test_the_epsilon_random_policy_mixes_with_probability_epsilon():
 
 
 def test_the_bisection_finds_the_epsilon_of_the_target_score():
-    epsilon, score = bisect_epsilon(lambda e: 100.0 * (1.0 - e) ** 2, target=40.0, steps=7)
-    assert abs(epsilon - (1 - 0.4 ** 0.5)) <= 1 / 128 and abs(score - 40.0) < 2.0
-    assert bisect_epsilon(lambda e: 100.0 * (1.0 - e) ** 2, 40.0, steps=7) == (epsilon, score)
+    probed = []
+
+    def score(epsilon: float) -> float:
+        probed.append(epsilon)
+        return 100.0 * (1.0 - epsilon) ** 2
+
+    epsilon, found = bisect_epsilon(score, target=40.0, steps=7)
+    assert abs(epsilon - (1 - 0.4 ** 0.5)) <= 1 / 128 and abs(found - 40.0) < 2.0
+    assert len(probed) == 7 and probed[:3] == [0.5, 0.25, 0.375]  # halving towards 0.368
+    assert found == score(epsilon)  # the score of the ε it returns, not an interpolation
 
 
 def test_the_data_normalised_return_sums_the_recorded_terms_within_each_episode():
     E, T, N = 2, 4, 2
     arrays = {key: np.zeros((E, T, N), dtype=np.float32) for key in TERM_KEYS}
     arrays["lengths"] = np.array([4, 2])
-    arrays[TERM_KEYS[1]][:] = 1.0  # one per step, every AUV
+    arrays[TERM_KEYS[1]][:, :, 0] = 1.0  # AUV 0: one per step
+    arrays[TERM_KEYS[2]][:, :, 1] = 3.0  # AUV 1: three per step, in another term
     arrays[TERM_KEYS[0]][1, 2:] = np.nan  # padding: ignored
-    # Returns: 4 (episode 0) and 2 (episode 1), mean 3; references 1 and 5: 50.
-    assert data_normalised_return(arrays, {"random": 1.0, "expert": 5.0}) == 50.0
+    # Returns per AUV: (4, 12) in episode 0 and (2, 6) in episode 1, mean 6; references 1
+    # and 11: 50.
+    assert data_normalised_return(arrays, {"random": 1.0, "expert": 11.0}) == 50.0
     arrays[TERM_KEYS[0]][0, 0, 0] = np.nan  # an unknown term inside an episode
     assert data_normalised_return(arrays, {"random": 1.0, "expert": 5.0}) is None
 

@@ -58,7 +58,9 @@ def finished(tmp_path_factory):
 
 
 def test_presets_load_and_validate():
-    for preset in ("smoke", "quick", "paper", "hard"):
+    from study.pipeline import STUDY_PRESETS
+
+    for preset in (p for p in STUDY_PRESETS if p != "ladder"):  # the ladder's methods: below
         config = load_study(preset)
         assert config.name == preset
         assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan",
@@ -92,6 +94,12 @@ def test_a_base_lays_the_preset_under_the_file_table_by_table(tmp_path):
     assert ({k: v for k, v in mine.stages["maicql"].items() if k != "steps"}
             == {k: v for k, v in quick.stages["maicql"].items() if k != "steps"})
     assert mine.stages["expert"] == quick.stages["expert"] and mine.reward == quick.reward
+
+
+def test_a_based_study_may_take_its_name_from_the_command_line(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('base = "quick"\nseeds = [4]\n')
+    assert load_study(path, name="mine").name == "mine"
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -217,8 +225,11 @@ def test_a_ladder_study_reports_every_learner_on_every_mixture(tmp_path):
     stored = {j.mixture: read_metadata(Path(j.folder) / "dataset.npz")["normalised_return"]
               for j in load_results(tmp_path / "runs" / config.name).jobs.itertuples()
               if j.stage == "dataset"}
+    from study.report import _fmt
+
     assert "| Data (normalised) |" in text
-    assert f"| `random` | {stored['random']:.2f} ({stored['random']:.2f}–" in text
+    value = _fmt(stored["random"])
+    assert f"| `random` | {value} ({value}–{value}) |" in text  # one seed: its range is it
     assert (out / "figures" / "ladder.png").stat().st_size > 1000
     # Table I shows the learners trained on the expert mixture only: one row each.
     table_i = text.split("### Scenario `calm`")[1].split("###")[0]
