@@ -264,7 +264,10 @@ def _check_resumable(out: Path, steps: int | None) -> None:
 
 
 RECORDED_SOURCE_KEYS = ("dataset", "minari_dataset", "eval_env", "scenario", "scenario_config",
-                        "dataset_checksum")
+                        "dataset_checksum", "reward_scale", "reward_scale_from", "max_abs_reward")
+# What a recorded source key holds when it is not null (every other key: a string).
+RECORDED_SOURCE_TYPES = {"scenario_config": (dict,), "reward_scale": (int, float),
+                         "max_abs_reward": (int, float)}
 
 
 def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[str, Any]]:
@@ -282,9 +285,11 @@ def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[
         raise ConfigError(f"{path}: source must be an object with keys among "
                           f"{', '.join(RECORDED_SOURCE_KEYS)}, got {source!r}")
     for key in RECORDED_SOURCE_KEYS:
-        wanted = dict if key == "scenario_config" else str
-        if source.get(key) is not None and not isinstance(source[key], wanted):
-            raise ConfigError(f"{path}: source.{key} must be a {wanted.__name__} or null")
+        wanted = RECORDED_SOURCE_TYPES.get(key, (str,))
+        value = source.get(key)
+        if value is not None and (not isinstance(value, wanted) or isinstance(value, bool)):
+            raise ConfigError(f"{path}: source.{key} must be a "
+                              f"{' or '.join(t.__name__ for t in wanted)} or null")
     if (source.get("dataset") is None) == (source.get("minari_dataset") is None):
         raise ConfigError(f"{path}: source must name one dataset (dataset or minari_dataset)")
     recorded = source.get("scenario_config")  # runs from before it was recorded: its name

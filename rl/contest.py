@@ -176,10 +176,13 @@ def _resolved_offline_settings(stage: str) -> Callable[[dict[str, Any]], dict[st
     other learners stay out, so that their defaults do not rerun this one."""
 
     def resolve(settings: dict[str, Any]) -> dict[str, Any]:
-        from rl.offline import LEARNER_SETTINGS, LEARNERS
+        from rl.offline import LEARNER_SETTINGS, LEARNERS, reward_scale_setting
 
         config = _offline_config(stage, settings)
         passed_on = {name for names in LEARNER_SETTINGS.values() for name in names}
+        # The scale as the run will apply it where the data do not decide it (1 for MAICQL and
+        # BC), so that the default's move to "derived" reruns no job that it leaves the same.
+        config = config.replace(reward_scale=reward_scale_setting(config))
         run = config.model_dump(mode="json", exclude={"seed", "source", *passed_on})
         learner_config = LEARNERS[stage][1](**{name: getattr(config, name)
                                                for name in LEARNER_SETTINGS[stage]})

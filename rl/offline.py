@@ -297,8 +297,10 @@ class OfflineConfig(ConfigModel):
     eval_episodes: Integer = Field(10, ge=1, le=10_000, description="episodes per evaluation")
     checkpoint_every: Integer = Field(5_000, ge=1, description="gradient steps between "
                                       "checkpoints")
-    reward_scale: Number = Field(1.0, gt=0, description="rewards × this as the learner sees "
-                                 "them (evaluations keep the true rewards)")
+    reward_scale: Number | None = Field(
+        None, gt=0, description="rewards × this as the learner sees them (evaluations keep the "
+        "true rewards); none: derived from the dataset, 1 / max |r| for IQL and 1 for MAICQL "
+        "and BC (the run's config.json records it under source)")
     cql_weight: Number = field_of(MAICQLConfig, "cql_weight")
     actor_lr: Number = field_of(MAICQLConfig, "actor_lr")
     cql_target_gap: Number | None = field_of(MAICQLConfig, "cql_target_gap")
@@ -308,6 +310,40 @@ class OfflineConfig(ConfigModel):
     device: Device = device_field()
     source: dict[str, Any] = Field(default_factory=dict, description="what was trained on "
                                    "and evaluated in, for the record")
+
+
+# The learners whose defaults depend on the rewards' units, and so get a data-derived scale
+# by default: IQL's advantage weights exp(β·A) are in reward units. MAICQL's defaults were
+# measured at scale 1 (docs/model.md) and BC reads no rewards.
+DERIVED_REWARD_SCALE = ("iql",)
+
+
+def derived_reward_scale(rewards: torch.Tensor) -> tuple[float, float]:
+    """(scale, max |r|): the scale 1 / max |r| over all of the dataset's rewards, so that every
+    reward the learner sees lies in [−1, 1] (1 when every reward is 0)."""
+    largest = float(rewards.abs().max()) if rewards.numel() else 0.0
+    return (1.0 / largest if largest > 0 else 1.0), largest
+
+
+def reward_scale_setting(config: OfflineConfig) -> Number | None:
+    """The run's reward scale without its data: the one given, else 1 for the learners that
+    derive none, else None (derived from the data)."""
+    if config.reward_scale is None and config.algo not in DERIVED_REWARD_SCALE:
+        return 1.0
+    return config.reward_scale
+
+
+def resolved_reward_scale(config: OfflineConfig, data: OfflineData) -> dict[str, Any]:
+    """The reward scale the run applies and where it came from, for the run's record:
+    ``{"reward_scale": s, "reward_scale_from": "given" | "default 1" | "1 / max |r|"}``,
+    with ``max_abs_reward`` when it was derived."""
+    setting = reward_scale_setting(config)
+    if setting is not None:
+        return {"reward_scale": setting,
+                "reward_scale_from": "given" if config.reward_scale is not None else "default 1"}
+    scale, largest = derived_reward_scale(data.rewards)
+    return {"reward_scale": scale, "reward_scale_from": "1 / max |r|",
+            "max_abs_reward": largest}
 
 
 def check_offline_settings(data: dict[str, Any], source: str) -> OfflineConfig:
@@ -332,7 +368,11 @@ class OfflineTrainer:
     def __init__(self, config: OfflineConfig, data: OfflineData, evaluator, out_dir: Path):
         # The resolved device goes into the config, so config.json records where it ran.
         device = resolve_device(config.device)
-        self.config = config = config.replace(device=device)
+        # The scale applied is recorded beside the data it was derived from (the setting itself
+        # stays as given, so that a resumed run derives it again from the same data).
+        scale = resolved_reward_scale(config, data)
+        self.reward_scale = float(scale["reward_scale"])
+        self.config = config = config.replace(device=device, source={**config.source, **scale})
         self.data, self.evaluator = data.to(torch.device(device)), evaluator
         self.out_dir = Path(out_dir)
         torch.manual_seed(config.seed)
@@ -387,8 +427,8 @@ class OfflineTrainer:
                       start_at=self.step_done) as bar:
             while self.step_done < config.steps:
                 batch = self.data.sample(config.batch_size, self.batches)
-                if config.reward_scale != 1.0:  # Q-values of order 1 whatever the reward's units
-                    batch["rewards"] = batch["rewards"] * config.reward_scale
+                if self.reward_scale != 1.0:  # Q-values of order 1 whatever the reward's units
+                    batch["rewards"] = batch["rewards"] * self.reward_scale
                 stats = self.learner.update(batch)
                 self.step_done += 1
                 bar.advance()

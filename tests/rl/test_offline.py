@@ -229,6 +229,78 @@ def test_reward_scale_scales_only_what_the_learner_sees(project_dataset, tmp_pat
     assert trainer.data.rewards.abs().sum() > 0  # the data itself is untouched
 
 
+def test_the_derived_reward_scale_is_one_over_the_largest_reward():
+    from rl.offline import derived_reward_scale
+
+    # Agent 1 holds the largest |r| (a cost): one scale for all agents, rewards into [-1, 1].
+    rewards = torch.tensor([[0.5, -2.0, 1.0], [3.0, -8.0, 0.0]])
+    assert derived_reward_scale(rewards) == (0.125, 8.0)
+    assert derived_reward_scale(torch.zeros(1, 4)) == (1.0, 0.0)  # nothing to scale
+
+
+def rewards_seen(trainer) -> list[torch.Tensor]:
+    """The rewards of every batch the trainer's learner updates on, as it sees them."""
+    update, seen = trainer.learner.update, []
+
+    def recording(batch):
+        seen.append(batch["rewards"].clone())
+        return update(batch)
+
+    trainer.learner.update = recording
+    trainer.train(progress=False)
+    return seen
+
+
+@pytest.mark.parametrize("algo", ["maicql", "bc", "iql"])
+def test_the_default_reward_scale_is_recorded_and_an_explicit_one_overrides_it(
+        minari_root, tmp_path, algo):
+    """IQL's default: 1 / max |r| of the dataset, recorded in config.json; MAICQL and BC keep
+    1; --reward-scale given (1: the rewards as recorded) wins for all."""
+    from rl.offline import derived_reward_scale
+
+    config = OfflineConfig(algo=algo, steps=3, batch_size=8, hidden=(8,), n_action_samples=2,
+                           eval_episodes=1)
+    derived = build(config, tmp_path / "derived", minari_dataset="test/pendulum-random-v0")
+    scale, largest = derived_reward_scale(derived.data.rewards)
+    assert 0 < scale < 1 and largest == float(derived.data.rewards.abs().max())
+    derived_seen = rewards_seen(derived)
+    given = build(config.replace(reward_scale=1), tmp_path / "given",
+                  minari_dataset="test/pendulum-random-v0")
+    given_seen = rewards_seen(given)
+    recorded = json.loads((tmp_path / "derived" / "config.json").read_text())
+    assert recorded["reward_scale"] is None  # the setting: derived, again on --resume
+    if algo == "iql":
+        assert recorded["source"] | {"reward_scale": scale, "reward_scale_from": "1 / max |r|",
+                                     "max_abs_reward": largest} == recorded["source"]
+        for plain, scaled in zip(given_seen, derived_seen, strict=True):
+            torch.testing.assert_close(scaled, plain * scale)
+    else:
+        assert recorded["source"]["reward_scale"] == 1.0
+        assert recorded["source"]["reward_scale_from"] == "default 1"
+        assert all(torch.equal(a, b) for a, b in zip(given_seen, derived_seen, strict=True))
+    source = json.loads((tmp_path / "given" / "config.json").read_text())["source"]
+    assert (source["reward_scale"], source["reward_scale_from"]) == (1, "given")
+    assert "max_abs_reward" not in source
+
+
+def test_cli_records_the_derived_scale_and_resumes_with_it(minari_root, tmp_path):
+    env = {"MINARI_DATASETS_PATH": str(minari_root)}
+    common = ["--algo", "iql", "--minari-dataset", "test/pendulum-random-v0", "--hidden", "8",
+              "--batch-size", "8", "--eval-episodes", "1", "--checkpoint-every", "5", "--quiet"]
+    assert cli(*common, "--steps", "5", "--out", str(tmp_path / "a"), env=env).returncode == 0
+    first = json.loads((tmp_path / "a" / "config.json").read_text())
+    resumed = cli("--resume", "--steps", "10", "--out", str(tmp_path / "a"), env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    again = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert again["reward_scale"] is None and again["source"] == first["source"]
+    assert first["source"]["reward_scale_from"] == "1 / max |r|"
+    given = cli(*common, "--steps", "5", "--reward-scale", "0.5", "--out",
+                str(tmp_path / "b"), env=env)
+    assert given.returncode == 0, given.stderr
+    recorded = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert recorded["reward_scale"] == 0.5 and recorded["source"]["reward_scale"] == 0.5
+
+
 def test_conservative_weight_and_actor_rate_reach_maicql(project_dataset, tmp_path):
     config = OfflineConfig(steps=1, batch_size=8, hidden=(8,), n_action_samples=2,
                            eval_episodes=1, cql_weight=0.5, actor_lr=3e-4, cql_target_gap=2.0)
