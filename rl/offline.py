@@ -13,6 +13,11 @@ Data sources:
   spaces must match the dataset's. Actions are mapped to [−1, 1] by the action space's bounds
   for learning and back for acting.
 
+The learner sees the rewards × ``reward_scale``: the one given, or by default, for IQL,
+1 / max |r| of the dataset (``derived_reward_scale``; its weights exp(β·A) are in reward units),
+1 for MAICQL and BC; the scale applied and where it came from are recorded in config.json's
+``source``. Evaluations keep the true rewards.
+
 The trainer runs ``steps`` gradient steps; every ``eval_every`` steps (0: only at the end) it
 evaluates the deterministic policy and appends a row to ``curve.csv`` (gradient step,
 evaluation return, and for node-repair the episode metrics), also logged to TensorBoard. It
