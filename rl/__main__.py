@@ -265,9 +265,11 @@ def _check_resumable(out: Path, steps: int | None) -> None:
 
 RECORDED_SOURCE_KEYS = ("dataset", "minari_dataset", "eval_env", "scenario", "scenario_config",
                         "dataset_checksum", "reward_scale", "reward_scale_from", "max_abs_reward")
-# What a recorded source key holds when it is not null (every other key: a string).
-RECORDED_SOURCE_TYPES = {"scenario_config": (dict,), "reward_scale": (int, float),
-                         "max_abs_reward": (int, float)}
+# What a recorded source key holds when it is not null, in types and in words (every other
+# key: a string).
+NUMBER = ((int, float), "a number")
+RECORDED_SOURCE_TYPES = {"scenario_config": ((dict,), "an object"), "reward_scale": NUMBER,
+                         "max_abs_reward": NUMBER}
 
 
 def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[str, Any]]:
@@ -285,11 +287,10 @@ def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[
         raise ConfigError(f"{path}: source must be an object with keys among "
                           f"{', '.join(RECORDED_SOURCE_KEYS)}, got {source!r}")
     for key in RECORDED_SOURCE_KEYS:
-        wanted = RECORDED_SOURCE_TYPES.get(key, (str,))
+        wanted, words = RECORDED_SOURCE_TYPES.get(key, ((str,), "a string"))
         value = source.get(key)
         if value is not None and (not isinstance(value, wanted) or isinstance(value, bool)):
-            raise ConfigError(f"{path}: source.{key} must be a "
-                              f"{' or '.join(t.__name__ for t in wanted)} or null")
+            raise ConfigError(f"{path}: source.{key} must be {words} or null")
     if (source.get("dataset") is None) == (source.get("minari_dataset") is None):
         raise ConfigError(f"{path}: source must name one dataset (dataset or minari_dataset)")
     recorded = source.get("scenario_config")  # runs from before it was recorded: its name
