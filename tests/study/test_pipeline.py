@@ -236,6 +236,14 @@ def test_a_changed_default_changes_the_keys_of_the_jobs_that_read_it_and_only_th
         assert _keys(tiny_study(), tmp_path) == base
 
 
+def test_a_reward_scale_left_out_keys_maicql_and_bc_as_scale_1_and_iql_as_derived():
+    """The derived default (IQL's alone) reruns no MAICQL or BC job: left out, their scale is
+    the 1 they apply; IQL's is derived from the data, so it is another job than scale 1."""
+    for stage, same in (("maicql", True), ("bc", True), ("iql", False)):
+        resolve = registry.get_stage(stage).resolve_settings
+        assert (resolve({"steps": 40}) == resolve({"steps": 40, "reward_scale": 1.0})) is same
+
+
 def test_a_result_version_changes_the_keys_of_its_jobs_and_downstream(tmp_path, monkeypatch):
     base = _keys(tiny_study(), tmp_path)
     bc = registry.get_stage("bc")
