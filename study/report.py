@@ -769,8 +769,8 @@ def _data_ladder(runs: StudyRuns, scenarios: list[str], figures: Path) -> list[B
         Heading(2, "The data ladder: when does conservatism pay?"),
         Paragraph(
             f"{', '.join(learners)} trained on each dataset mixture of the same expert "
-            f"({', '.join(f'`{m}`' for m in mixtures)}; `rl/dataset.py` says how each is "
-            "made) and evaluated like every other method. The normalised score is "
+            f"({', '.join(f'`{m}`' for m in mixtures)}; `rl/dataset/collection.py` says how "
+            "each is made) and evaluated like every other method. The normalised score is "
             "100·(R − R_random)/(R_expert − R_random), with R the episode's cumulative reward "
             "(the paper's reward) and the two references the dataset of the same scenario "
             "and seed stores (the expert's and a random policy's mean return on its "
