@@ -40,9 +40,11 @@ def _inputs(tmp: Path) -> dict[str, str]:
     big_bound = tmp / "big-bound.toml"
     big_bound.write_text('name = "x"\nmethods = ["bound"]\n\n[overrides]\nn_auvs = 10\n'
                          'n_nodes = 500\n')
+    bad_base = tmp / "bad-base.toml"
+    bad_base.write_text('base = "quik"\nname = "x"\n')
     return {"FOLDER": str(folder), "BINARY": str(binary), "FILE": str(plain), "LOG": str(log),
             "BADREWARD": str(bad_reward_study), "LADDER": str(ladder),
-            "BIGBOUND": str(big_bound)}
+            "BIGBOUND": str(big_bound), "BADBASE": str(bad_base)}
 
 
 OUT = ["--runs", "{TMP}/runs", "--out", "{TMP}/reports"]
@@ -93,6 +95,7 @@ CASES = [
     # methods, mixtures, rewards
     (["study", "--preset", "smoke", "--methods", "MAICQL,bogus", *OUT], "bogus"),
     (["study", "--config", "{LADDER}", *OUT], "unknown mixture 'golden'"),
+    (["study", "--config", "{BADBASE}", *OUT], "base = 'quik': must name a study preset"),
     (["study", "--config", "{BADREWARD}", *OUT], "reward ="),
     (["run", "--method", "MAICQL"], "needs the outputs"),
     (["design-reward", "--replay", "{LOG}", "--out", "{TMP}/designed"], "not UTF-8"),
