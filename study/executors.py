@@ -403,12 +403,15 @@ class Schedule:
         self._measured[job.cost_group] = (seconds + self.clock() - began, units + job.work)
 
     def running_note(self) -> str:
-        """'label d/t' of each running job that reported its steps."""
+        """Every running job: 'label d/t' where it reported its steps, else 'label Ns' (the
+        seconds since it started: an evaluation or a plan reports no steps)."""
         parts = []
-        for key in self.started:
+        for key, began in self.started.items():
             report = self.progress_of(self.jobs[key]) if self.progress_of is not None else None
             if report is not None:
                 parts.append(f"{self.jobs[key].label} {report[0]}/{report[1]}")
+            else:
+                parts.append(f"{self.jobs[key].label} {self.clock() - began:.0f}s")
         return ", ".join(parts)
 
 

@@ -113,6 +113,9 @@ def test_a_running_job_that_reports_its_steps_is_estimated_from_them():
     reports["expert-a"] = (20, 100)  # 20 steps in 30 s: 1.5 s a step, 80 steps left
     assert schedule.remaining_s("expert-a") == 120.0
     assert schedule.running_note() == "expert-a 20/100"
+    schedule.start(jobs[8])  # an evaluation: no steps to report, its seconds so far instead
+    clock.now = 42.0
+    assert schedule.running_note() == "expert-a 20/100, evaluate-0 12s"
 
 
 def test_jobs_start_longest_remaining_chain_first():
@@ -150,7 +153,7 @@ def test_the_progress_line_has_an_eta_from_the_start_and_each_running_jobs_steps
     assert lines[0].startswith("study x: 0/11 jobs [    0s elapsed, ETA   400s]")
     # After the stall: 10 of expert-a's 100 steps in 10 s, so 90 s left of it.
     assert lines[1].startswith("study x: 0/11 jobs [   10s elapsed, ETA ")
-    assert "expert-a 10/100 | expert 0/2 · dataset 0/2" in lines[1]
+    assert "expert-a 10/100, expert-b 10s | expert 0/2 · dataset 0/2" in lines[1]
     assert lines[-1].startswith("study x: 11/11 jobs [  415s elapsed, ETA     0s]")
 
 
