@@ -292,6 +292,10 @@ class ExpertConfig(StrictModel):
         "random", description="actions before learning starts: uniform random, or the scripted "
         "greedy controller plus Gaussian noise (a demonstration warm start of the buffers)")
     warmup_noise: float = Field(0.2, ge=0, le=2, description="noise std of the greedy warm-up")
+    warmup_cruise_mps: float | None = Field(
+        None, gt=0, le=20, description="the greedy warm-up's cruise speed, m/s (default: the "
+        "scenario's fastest; slower demonstrates Eq. 10's cheaper approach, energy per metre "
+        "growing as the speed squared)")
     reward_scale: float = Field(1.0, gt=0, le=1e6, description="rewards are multiplied by "
                                 "this before they enter the replay buffers (curves and "
                                 "evaluations keep the true rewards)")

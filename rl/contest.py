@@ -81,10 +81,20 @@ def check_expert_settings(settings: dict[str, Any]) -> None:
     _expert_config("expert", settings)
 
 
+def _expert_key_settings(config: Any) -> dict[str, Any]:
+    """An ``ExpertConfig`` as a job's key holds it: every field, defaults included, less what
+    the study sets, and less the greedy warm-up's cruise speed where it changes nothing (a
+    random warm-up, or the default cruise): the field came after the runs of the committed
+    reports, which it leaves as they were, so their keys stay as they were too."""
+    exclude = set(_STUDY_OWNED)
+    if config.warmup != "greedy" or config.warmup_cruise_mps is None:
+        exclude.add("warmup_cruise_mps")
+    return config.model_dump(mode="json", exclude=exclude)
+
+
 def resolved_expert_settings(settings: dict[str, Any]) -> dict[str, Any]:
     """A MAISAC run's full ``ExpertConfig``, defaults included, less what the study sets."""
-    return _expert_config("expert", settings).model_dump(mode="json",
-                                                         exclude=set(_STUDY_OWNED))
+    return _expert_key_settings(_expert_config("expert", settings))
 
 
 def steps_setting(resolved: dict[str, Any]) -> int:
@@ -251,8 +261,7 @@ def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
     defaults (the study sets none of them; the dataset is the job's input)."""
     from rl.gail import GAILConfig
 
-    generators = _expert_config("gail", settings).model_dump(mode="json",
-                                                             exclude=set(_STUDY_OWNED))
+    generators = _expert_key_settings(_expert_config("gail", settings))
     discriminator = GAILConfig(dataset=DATASET_FILE).model_dump(mode="json",
                                                                exclude={"dataset"})
     return {**generators, "discriminator": discriminator}

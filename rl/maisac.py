@@ -84,7 +84,7 @@ class MAISACTrainer:
         self.scenario = load_scenario(config.scenario, **config.overrides)
         self.core = NodeRepairCore(self.scenario, config.n_worlds)
         self.n_auvs = self.scenario.n_auvs
-        self._scripted = GreedyController(self.scenario)
+        self._scripted = GreedyController(self.scenario, cruise_speed=config.warmup_cruise_mps)
         self.steps_done = 0  # joint transitions, all worlds together
         self.episodes_done = 0
         self.curve: list[dict[str, float]] = []

@@ -291,8 +291,11 @@ def _normalised(episodes: pd.DataFrame,
     table = table.astype({"scenario": str, "seed": "int64"})
     keys = episodes[["scenario", "seed"]].astype({"scenario": str, "seed": "int64"})
     joined = keys.merge(table, how="left", on=["scenario", "seed"])  # keeps the left order
-    low, high = joined["random_return"].to_numpy(float), joined["expert_return"].to_numpy(float)
-    return 100.0 * (episodes["cumulative_reward"].to_numpy(float) - low) / (high - low)
+    from rl.dataset import normalised_score
+
+    return normalised_score(episodes["cumulative_reward"].to_numpy(float),
+                            joined["random_return"].to_numpy(float),
+                            joined["expert_return"].to_numpy(float))
 
 
 def _reason(err: BaseException) -> str:

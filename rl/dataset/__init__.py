@@ -49,6 +49,7 @@ from rl.dataset.collection import (
     calibrate_medium,
     collect,
     data_normalised_return,
+    normalised_score,
     read_expert,
     uses_medium,
 )
@@ -74,5 +75,6 @@ __all__ = [
     "check_minari_prefix",
     "check_new_minari_ids", "checksum", "collect", "data_normalised_return", "export_minari",
     "load_dataset", "minari_ids", "minari_removed_on_failure", "minari_root",
-    "read_expert", "read_metadata", "replay_episodes", "rollout", "save_dataset", "uses_medium",
+    "normalised_score", "read_expert", "read_metadata", "replay_episodes", "rollout",
+    "save_dataset", "uses_medium",
 ]

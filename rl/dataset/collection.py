@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -27,6 +27,8 @@ from study.world.config import ScenarioConfig, load_scenario, scenario_to_toml
 from study.world.evaluate import evaluate, mean_metrics
 from study.world.policies import Policy, RandomPolicy
 from study.world.seeding import DATASET_REFERENCE_OFFSET, episode_seeds
+
+ArrayOrFloat = TypeVar("ArrayOrFloat", float, np.ndarray)
 
 NOISE_STD = 0.3
 MEDIUM_TARGET = 40.0  # the medium policy's normalised return: D4RL's "about a third" and more
@@ -68,14 +70,20 @@ class EpsilonRandomPolicy:
         return np.where(replace[..., None], random_actions, actions)
 
 
+def normalised_score(value: ArrayOrFloat, random_return: ArrayOrFloat,
+                     expert_return: ArrayOrFloat) -> ArrayOrFloat:
+    """100·(R − R_random)/(R_expert − R_random), elementwise: 0 is the random policy, 100 the
+    expert (D4RL's normalised score). The one formula: the datasets' and the report's."""
+    return 100.0 * (value - random_return) / (expert_return - random_return)
+
+
 def normalised(value: float, references: dict[str, float]) -> float:
-    """100·(R − R_random)/(R_expert − R_random): 0 is the random policy, 100 the expert;
-    ``DatasetError`` when the two references are equal (there is no scale)."""
-    scale = references["expert"] - references["random"]
-    if scale == 0:
+    """``normalised_score`` against a dataset's ``references``; ``DatasetError`` when the two
+    references are equal (there is no scale)."""
+    if references["expert"] == references["random"]:
         raise DatasetError(f"the expert's and the random policy's reference returns are equal "
                            f"({references['expert']}): no scale to normalise returns with")
-    return 100.0 * (value - references["random"]) / scale
+    return float(normalised_score(value, references["random"], references["expert"]))
 
 
 def calibrate_medium(config: ScenarioConfig, models: list, seed: int, seeds: Sequence[int],

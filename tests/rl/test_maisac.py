@@ -175,6 +175,23 @@ def test_greedy_warmup_fills_the_buffers_with_the_scripted_controller(tmp_path):
         load_expert_config(warmup="teleport")
 
 
+def test_the_greedy_warmup_cruises_at_its_own_speed_where_one_is_given(tmp_path):
+    config = tiny_config().model_copy(update={"warmup": "greedy", "warmup_noise": 0.0,
+                                              "warmup_cruise_mps": 0.5, "overrides": {
+                                                  **TINY_SCENARIO,
+                                                  "auv.action_mode": "cartesian"}})
+    trainer = MAISACTrainer(config, tmp_path)
+    actions = trainer._act(trainer.observations)  # cartesian: u = a·v_max
+    layout = trainer.core.layout
+    has_target = trainer.observations[..., layout.has_target] > 0.5
+    speed = np.linalg.norm(actions, axis=-1) * trainer.scenario.auv.speed_max_mps
+    assert has_target.any()
+    assert np.allclose(speed[has_target], 0.5)
+    assert np.allclose(speed[~has_target], trainer.scenario.auv.speed_min_mps)
+    with pytest.raises(ConfigError, match="warmup_cruise_mps"):
+        load_expert_config(warmup_cruise_mps=0.0)
+
+
 def test_reward_scale_applies_to_the_buffers_only(tmp_path):
     plain = MAISACTrainer(tiny_config(), tmp_path / "plain")
     scaled = MAISACTrainer(tiny_config().model_copy(update={"reward_scale": 0.01}),

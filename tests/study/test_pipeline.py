@@ -655,3 +655,16 @@ def test_a_named_designed_reward_drives_the_expert_and_the_dataset(tmp_path):
 def test_an_unknown_designed_reward_fails_at_load(tmp_path):
     with pytest.raises(ConfigError, match="reward = 'nowhere'"):
         tiny_study(reward="nowhere")
+
+
+def test_the_warmup_cruise_is_in_an_experts_key_only_where_it_changes_the_run():
+    """Left out, or beside a random warm-up, the cruise speed changes nothing, and the key is
+    the one the runs of the committed reports have; a greedy warm-up's cruise is another run."""
+    for stage in ("expert", "gail"):
+        resolve = registry.get_stage(stage).resolve_settings
+        plain = resolve({"steps": 40})
+        assert "warmup_cruise_mps" not in plain
+        assert resolve({"steps": 40, "warmup_cruise_mps": 1.0}) == plain
+        greedy = resolve({"steps": 40, "warmup": "greedy"})
+        cruising = resolve({"steps": 40, "warmup": "greedy", "warmup_cruise_mps": 1.0})
+        assert "warmup_cruise_mps" not in greedy and cruising["warmup_cruise_mps"] == 1.0
