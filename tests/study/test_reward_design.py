@@ -120,6 +120,26 @@ def test_the_thrifty_rewards_price_only_the_energy_higher(factor):
                                rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("factor", [10, 20])
+def test_the_cruise_rewards_price_only_the_energy_above_a_1_mps_cruise_higher(factor):
+    """net-profit-steps-cruiseK differs from net-profit-steps by (K − 1) × 10·ω per kJ of a
+    step's energy above the knee, the energy of 1 m/s through still water (12.23 J at the
+    default AUV: ½·1025·0.42·0.0284 / 0.5 W per (m/s)³, one 1 s step), and not at all below it."""
+    from study.world.rewards.designed import cruise_step_energy_j
+
+    knee = cruise_step_energy_j()
+    assert knee == pytest.approx(0.5 * 1025 * 0.42 * 0.0284 / 0.5)
+    state = small_state()
+    state["energy_j"] = np.linspace(0.0, 100.0, state["energy_j"].size).reshape(
+        state["energy_j"].shape)
+    base = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    cruise = run_trusted(get_designed_reward(f"net-profit-steps-cruise{factor}").source)(state)
+    above = np.maximum(state["energy_j"] - round(knee, 4), 0.0)
+    assert (above == 0).any() and (above > 0).any()
+    np.testing.assert_allclose(cruise - base, -(factor - 1) * 10.0 * 0.1 * above / 1000.0,
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():
     state = small_state()
     state["repair_rate_previous"] = np.full_like(state["repair_rate"], 0.5)

@@ -27,7 +27,7 @@ import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from study.world.config import ProfitConfig, RewardConfig
+from study.world.config import ProfitConfig, RewardConfig, ScenarioConfig
 
 DEFAULT_DESIGNED_REWARD = "paper"
 DESIGNED_REWARD_FILE = "designed_reward.json"
@@ -189,9 +189,20 @@ register_designed_reward(DesignedReward(
 NET_PROFIT_STEPS_REWARD = "net-profit-steps"
 
 
-def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj) -> str:
+def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
+                            cruise_knee: tuple[float, float, float] | None = None) -> str:
     """Eq. 10's net profit paid as it accrues (×10), plus R3 and R4, with the energy price
-    ``omega_per_kj`` (Eq. 10's ω: 0.1 per kJ)."""
+    ``omega_per_kj`` (Eq. 10's ω: 0.1 per kJ). ``cruise_knee`` = (speed m/s, its energy in J
+    per step, factor): a step's energy up to the knee at ω, above it at factor × ω."""
+    energy, knee = 'state["energy_j"]', ""
+    if cruise_knee is not None:
+        speed, knee_j, factor = cruise_knee
+        knee = (f"# A step's energy above a cruise at {speed!r} m/s through still water "
+                f"(Eqs. 3-8) is priced\n# ABOVE_KNEE × ω, below it at Eq. 10's own price: "
+                f"speeding costs more than it does,\n# crawling earns no more than it does.\n"
+                f"KNEE_J = {knee_j!r}  # J per step\nABOVE_KNEE = {factor!r}\n")
+        energy = ('(np.minimum(state["energy_j"], KNEE_J)\n' + ' ' * 44
+                  + '+ ABOVE_KNEE * np.maximum(state["energy_j"] - KNEE_J, 0.0))')
     return f'''\
 import numpy as np
 
@@ -201,13 +212,13 @@ SCALE = 10.0
 DELTA = {_PROFIT.delta!r}  # per unit of team repair rate
 OMEGA_PER_KJ = {omega_per_kj!r}  # per kJ of energy
 SIGMA = {_PROFIT.sigma!r}  # per collision
-{_SAFETY_AND_APPROACH_WEIGHTS}
+{knee}{_SAFETY_AND_APPROACH_WEIGHTS}
 
 def reward(state):
     # The team's repair-rate gain this step, paid to every AUV (R2's team reading); a drop
     # from a new failure is nobody's doing and pays nothing.
     gain = np.maximum(state["repair_rate"] - state["repair_rate_previous"], 0.0)
-    profit = (DELTA * gain - OMEGA_PER_KJ * state["energy_j"] / 1000.0
+    profit = (DELTA * gain - OMEGA_PER_KJ * {energy} / 1000.0
               - SIGMA * state["new_collisions"])
 {_SAFETY_AND_APPROACH_TERMS}    return SCALE * profit + r3 + r4
 '''
@@ -234,6 +245,37 @@ for _factor in THRIFT_FACTORS:
         source=net_profit_steps_source(_PROFIT.omega_per_kj * _factor),
         description=f"{NET_PROFIT_STEPS_REWARD} with energy priced {_factor}× Eq. 10's ω",
         origin="built-in: the paper's Eq. 10 with a dearer energy, measured (docs/model.md)",
+        trusted=True,
+    ))
+
+
+# Energy priced at Eq. 10's ω up to the energy of a 1 m/s cruise, and K × ω above it, K in
+# CRUISE_FACTORS. A uniformly dearer price (above) also pays for crawling: in turbulent water
+# the energy×20 expert drifted with the current and missed repairs. 1 m/s is the cruise at
+# which the greedy controller scores best in both quick scenarios (docs/model.md, "Thrift").
+CRUISE_SPEED_MPS = 1.0
+CRUISE_FACTORS = (10, 20)
+
+
+def cruise_step_energy_j(speed_mps: float = CRUISE_SPEED_MPS) -> float:
+    """The energy (J) of one step at ``speed_mps`` through still water, for the default AUV and
+    time step (Eqs. 3-8: P = ½ρC_dS·v³/η)."""
+    scenario = ScenarioConfig()
+    energy = scenario.energy
+    coefficient = (0.5 * energy.water_density * energy.drag_coefficient
+                   * energy.frontal_area_m2 / energy.efficiency)
+    return coefficient * speed_mps**3 * scenario.dt_s
+
+
+for _factor in CRUISE_FACTORS:
+    register_designed_reward(DesignedReward(
+        name=f"{NET_PROFIT_STEPS_REWARD}-cruise{_factor}",
+        source=net_profit_steps_source(cruise_knee=(CRUISE_SPEED_MPS,
+                                                    round(cruise_step_energy_j(), 4), _factor)),
+        description=f"{NET_PROFIT_STEPS_REWARD} with a step's energy above a {CRUISE_SPEED_MPS} "
+                    f"m/s cruise priced {_factor}× Eq. 10's ω",
+        origin="built-in: the paper's Eq. 10 with a dearer energy above a cruise, measured "
+               "(docs/model.md)",
         trusted=True,
     ))
 
