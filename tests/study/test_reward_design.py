@@ -140,6 +140,22 @@ def test_the_cruise_rewards_price_only_the_energy_above_a_1_mps_cruise_higher(fa
                                rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("factor", [10, 20])
+def test_the_speed_rewards_charge_only_ground_speed_above_a_1_mps_cruise(factor):
+    """net-profit-steps-speedK differs from net-profit-steps by (K − 1) × 10·ω per kJ of the
+    still-water energy of the ground speed above 1 m/s, whatever the energy the step spent."""
+    state = small_state()
+    state["energy_j"] = np.full_like(state["energy_j"], 40.0)  # against a current, say
+    state["speed_mps"] = np.linspace(0.0, 2.0, state["speed_mps"].size).reshape(
+        state["speed_mps"].shape)
+    base = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    speed = run_trusted(get_designed_reward(f"net-profit-steps-speed{factor}").source)(state)
+    excess_j = 12.2262 * np.maximum(state["speed_mps"] ** 3 - 1.0, 0.0)
+    assert (excess_j == 0).any() and (excess_j > 0).any()
+    np.testing.assert_allclose(speed - base, -(factor - 1) * 10.0 * 0.1 * excess_j / 1000.0,
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():
     state = small_state()
     state["repair_rate_previous"] = np.full_like(state["repair_rate"], 0.5)

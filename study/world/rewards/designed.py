@@ -190,11 +190,24 @@ NET_PROFIT_STEPS_REWARD = "net-profit-steps"
 
 
 def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
-                            cruise_knee: tuple[float, float, float] | None = None) -> str:
+                            cruise_knee: tuple[float, float, float] | None = None,
+                            speed_knee: tuple[float, float, float] | None = None) -> str:
     """Eq. 10's net profit paid as it accrues (×10), plus R3 and R4, with the energy price
     ``omega_per_kj`` (Eq. 10's ω: 0.1 per kJ). ``cruise_knee`` = (speed m/s, its energy in J
-    per step, factor): a step's energy up to the knee at ω, above it at factor × ω."""
+    per step, factor): a step's energy up to the knee at ω, above it at factor × ω.
+    ``speed_knee`` = (speed m/s, J per step per (m/s)³, factor): Eq. 10's energy, plus
+    (factor − 1) × ω for the still-water energy of the ground speed above the knee."""
     energy, knee = 'state["energy_j"]', ""
+    if speed_knee is not None:
+        speed, joules_per_mps3, factor = speed_knee
+        knee = (f"# Ground speed above a cruise at {speed!r} m/s pays, on top of the energy, "
+                f"(ABOVE_KNEE − 1) × ω\n# for the still-water energy of the excess (Eqs. 3-8: "
+                f"∝ v³): speeding costs more than it\n# does; fighting or riding a current "
+                f"costs what it does.\nCRUISE_MPS = {speed!r}\n"
+                f"STILL_WATER_J_PER_MPS3 = {joules_per_mps3!r}  # J per step\n"
+                f"ABOVE_KNEE = {factor!r}\n")
+        energy = ('(state["energy_j"] + (ABOVE_KNEE - 1) * STILL_WATER_J_PER_MPS3\n'
+                  + ' ' * 44 + '* np.maximum(state["speed_mps"] ** 3 - CRUISE_MPS ** 3, 0.0))')
     if cruise_knee is not None:
         speed, knee_j, factor = cruise_knee
         knee = (f"# A step's energy above a cruise at {speed!r} m/s through still water "
@@ -275,6 +288,21 @@ for _factor in CRUISE_FACTORS:
         description=f"{NET_PROFIT_STEPS_REWARD} with a step's energy above a {CRUISE_SPEED_MPS} "
                     f"m/s cruise priced {_factor}× Eq. 10's ω",
         origin="built-in: the paper's Eq. 10 with a dearer energy above a cruise, measured "
+               "(docs/model.md)",
+        trusted=True,
+    ))
+
+
+# The same price on the ground speed alone: above, in turbulent water, the energy of holding a
+# course against the current was priced as speeding is, and the expert drifted again.
+for _factor in CRUISE_FACTORS:
+    register_designed_reward(DesignedReward(
+        name=f"{NET_PROFIT_STEPS_REWARD}-speed{_factor}",
+        source=net_profit_steps_source(speed_knee=(CRUISE_SPEED_MPS,
+                                                   round(cruise_step_energy_j(1.0), 4), _factor)),
+        description=f"{NET_PROFIT_STEPS_REWARD} with ground speed above a {CRUISE_SPEED_MPS} m/s "
+                    f"cruise charged {_factor}× Eq. 10's ω for its still-water energy",
+        origin="built-in: the paper's Eq. 10 with a dearer speed above a cruise, measured "
                "(docs/model.md)",
         trusted=True,
     ))
