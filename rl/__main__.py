@@ -53,8 +53,7 @@ MAX_EPISODES = 100_000  # collect and gym-expert hold every episode in memory
 # The options that are a model's fields (rl.cli_options): an ExpertConfig's and its
 # SACConfig's (train-expert and train-gail), an OfflineConfig's (train-offline, all of them).
 EXPERT_OPTIONS = ("scenario", "steps", "seed", "n_worlds", "checkpoint_every", "eval_episodes",
-                  "warmup", "warmup_cruise_mps", "time_limit",
-                  "device")
+                  "warmup", "warmup_cruise_mps", "time_limit", "device")
 SHAPING_OPTIONS = ("reward_scale", "approach_shaping")  # train-expert's alone
 SAC_OPTIONS = ("learning_starts", "batch_size", "buffer_size", "gradient_steps", "hidden",
                "learning_rate", "gamma")

@@ -197,6 +197,8 @@ def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
     per step, factor): a step's energy up to the knee at ω, above it at factor × ω.
     ``speed_knee`` = (speed m/s, J per step per (m/s)³, factor): Eq. 10's energy, plus
     (factor − 1) × ω for the still-water energy of the ground speed above the knee."""
+    if cruise_knee is not None and speed_knee is not None:
+        raise ValueError("a cruise knee or a speed knee, not both")
     energy, knee = 'state["energy_j"]', ""
     if speed_knee is not None:
         speed, joules_per_mps3, factor = speed_knee
@@ -273,13 +275,15 @@ CRUISE_FACTORS = (10, 20)
 def cruise_step_energy_j(speed_mps: float = CRUISE_SPEED_MPS) -> float:
     """The energy (J) of one step at ``speed_mps`` through still water, for the default AUV and
     time step (Eqs. 3-8: P = ½ρC_dS·v³/η)."""
+    from study.world.energy import power_w
+
     scenario = ScenarioConfig()
-    energy = scenario.energy
-    coefficient = (0.5 * energy.water_density * energy.drag_coefficient
-                   * energy.frontal_area_m2 / energy.efficiency)
-    return coefficient * speed_mps**3 * scenario.dt_s
+    return float(power_w(speed_mps, scenario.energy)) * scenario.dt_s
 
 
+# The same price on the ground speed alone ("-speedK"): as "-cruiseK", in turbulent water, the
+# energy of holding a course against the current was priced as speeding is, and the expert
+# drifted again. The speed's still-water energy is J per step per (m/s)³: the energy at 1 m/s.
 for _factor in CRUISE_FACTORS:
     register_designed_reward(DesignedReward(
         name=f"{NET_PROFIT_STEPS_REWARD}-cruise{_factor}",
@@ -291,11 +295,6 @@ for _factor in CRUISE_FACTORS:
                "(docs/model.md)",
         trusted=True,
     ))
-
-
-# The same price on the ground speed alone: above, in turbulent water, the energy of holding a
-# course against the current was priced as speeding is, and the expert drifted again.
-for _factor in CRUISE_FACTORS:
     register_designed_reward(DesignedReward(
         name=f"{NET_PROFIT_STEPS_REWARD}-speed{_factor}",
         source=net_profit_steps_source(speed_knee=(CRUISE_SPEED_MPS,
