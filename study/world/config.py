@@ -91,6 +91,11 @@ class AUVConfig(StrictModel):
         "y north) or 'target' (x towards the AUV's target node, the observation's "
         "target_direction; the world frame without a target): then 'straight at the target' "
         "is one constant action (docs/model.md, 'Thrift')")
+    others_offsets: Literal["diagonal", "squashed"] = Field(
+        "diagonal", description="how an AUV sees each other AUV (environment v3): 'diagonal', "
+        "the offset / region diagonal (v1); 'squashed', the offset / (d + d_s) for a distance "
+        "d, a vector of length d / (d + d_s): 0.33 at the collision distance, 0.5 at d_s, "
+        "where the diagonal scale gives 0.02-0.04 (docs/model.md, 'Thrift')")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(

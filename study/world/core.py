@@ -87,7 +87,8 @@ class ObservationLayout:
 
     One class attribute per entry of ``OBSERVATION_SLOTS``: a slice for a slot of several
     numbers, an index for one (``position = slice(0, 2)``, ``has_target = 8``, ...); then
-    ``others_start``, where the other AUVs' offsets / diagonal begin, 2 each, in agent order.
+    ``others_start``, where the other AUVs' offsets begin, 2 each, in agent order (/ the
+    region diagonal, or / (d + d_s) with ``auv.others_offsets = "squashed"``).
     """
 
     others_start: int
@@ -104,7 +105,8 @@ class ObservationLayout:
         """(name, slice or index, what it holds) of every slot, in order, ``others_start``
         last (as ``slice(others_start, None)``)."""
         rows = [(name, getattr(cls, name), text) for name, _, text in OBSERVATION_SLOTS]
-        others = "offsets to the other AUVs / diagonal, 2 each, in agent order"
+        others = ("offsets to the other AUVs / diagonal (or / (d + d_s), squashed), 2 each, "
+                  "in agent order")
         return [*rows, ("others_start", slice(cls.others_start, None), others)]
 
 
@@ -187,6 +189,8 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("cartesian", bool, lambda c: c.auv.action_mode == "cartesian"),
     # Action frame: directions relative to the way to the target (True) or the world's axes.
     ("target_frame", bool, lambda c: c.auv.action_frame == "target"),
+    # The other AUVs' offsets: / (d + d_s) (True, v3) or / the region diagonal.
+    ("squashed_others", bool, lambda c: c.auv.others_offsets == "squashed"),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -590,8 +594,13 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
         col = _O_OTHERS
         for k in range(n_auvs):
             if k != j:
-                o[col] = (s.position[b, k, 0] - x) / diagonal
-                o[col + 1] = (s.position[b, k, 1] - y) / diagonal
+                # Squashed, the safety band (d < d_s) spans a third of the unit circle's
+                # radius rather than 4% of it; far AUVs keep their direction.
+                scale = diagonal
+                if p.squashed_others:
+                    scale = _pair_distance(s, b, j, k) + p.safety_distance
+                o[col] = (s.position[b, k, 0] - x) / scale
+                o[col + 1] = (s.position[b, k, 1] - y) / scale
                 col += 2
         for i in range(o.shape[0]):
             o[i] = min(max(o[i], -1.0), 1.0)

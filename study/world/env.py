@@ -36,6 +36,7 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 | ``[16:18]`` | ``target_direction`` | unit vector towards the target                        |
 | ``[18]``    | ``target_distance``  | its distance / the approach radius d_r of Eq. 18, ≤ 1 |
 | ``[19:]``   | ``others_start``     | the other AUVs' offsets / diagonal, 2 each, in order  |
+|             |                      | (``auv.others_offsets="squashed"``: / (d + d_s))      |
 
 Every ``target_*`` slot and ``has_target`` are 0 without a target; d_r is 30 m by default.
 
@@ -65,6 +66,11 @@ the input and the learned experts headed only loosely for their targets. v2:
 is then read in the frame whose x axis points at the AUV's target (the observation's
 ``target_direction``; the world frame without a target), so heading straight for the target
 is one constant action and the speed along the way one number (docs/model.md, "Thrift").
+v3: ``auv.others_offsets="squashed"`` added (the default, ``"diagonal"``, is v1's): each other
+AUV's offset is divided by d + d_s (its distance plus the safety distance of Eq. 17), a vector
+of length d / (d + d_s), so the 5-10 m between a collision and the safety distance span
+0.33-0.5 of the input where the diagonal scale gives 0.018-0.035 (the learned experts flew into
+AUVs holding station to repair: docs/model.md, "Thrift").
 """
 
 from __future__ import annotations

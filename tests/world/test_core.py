@@ -226,6 +226,28 @@ def test_observation_gives_the_target_direction_and_distance_at_the_approach_sca
     np.testing.assert_allclose(np.linalg.norm(far[0, lay.target_direction]), 1.0, rtol=1e-6)
 
 
+def test_squashed_offsets_give_the_other_auvs_at_the_safety_scale():
+    """auv.others_offsets = "squashed" (v3): offset / (d + d_s), so a neighbour 5 m away (the
+    collision distance) reads as a vector of length 1/3 along the way to it; nothing else moves."""
+    n_nodes = still_water(n_auvs=3).n_nodes
+    nodes = [(20.0 + 5 * i, 20.0) for i in range(n_nodes)]
+    positions = [(100.0, 100.0), (103.0, 104.0), (100.0, 190.0)]  # 5 m and 90 m away
+    cores = {mode: placed_core(still_water(n_auvs=3, auv__others_offsets=mode), positions,
+                               nodes, [False] * n_nodes)
+             for mode in ("diagonal", "squashed")}
+    squashed, diagonal = (cores[mode].refresh()[0] for mode in ("squashed", "diagonal"))
+    start = cores["squashed"].layout.others_start
+    d_s = 10.0
+    np.testing.assert_allclose(squashed[0, start:], [3 / 15, 4 / 15, 0, 90 / 100], rtol=1e-6)
+    np.testing.assert_allclose(np.hypot(*squashed[0, start:start + 2]), 5 / (5 + d_s), rtol=1e-6)
+    # The neighbour sees the same pair from its side.
+    np.testing.assert_allclose(squashed[1, start:start + 2], [-3 / 15, -4 / 15], rtol=1e-6)
+    # Every slot before the offsets is the diagonal mode's.
+    np.testing.assert_array_equal(squashed[:, :start], diagonal[:, :start])
+    np.testing.assert_allclose(diagonal[0, start:start + 2] * still_water().diagonal_m, [3, 4],
+                               rtol=1e-5)
+
+
 def test_the_largest_fleet_runs_and_a_batch_of_it_equals_separate_worlds():
     """N = MAX_AUVS (16) with 300 nodes: observations of 19 + 2·15 entries, all in the
     agents' space, and a batch of 70 worlds (the two-core kernels) equal to separate ones."""
