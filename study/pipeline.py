@@ -47,6 +47,7 @@ from study.world.config import (
     deep_merge,
     load_scenario,
     read_toml,
+    scenario_key_dict,
     scenario_to_toml,
     to_toml,
     validation_error_line,
@@ -318,7 +319,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
     single_mixture = config.stages.get(DATASET_STAGE, {}).get("mixture", "expert")
     reward_digest = _designed_reward_digest(config.reward)
     for scenario_name, scenario in scenarios.items():
-        scenario_json = scenario.model_dump(mode="json")
+        scenario_json = scenario_key_dict(scenario)
         for seed in config.seeds:
             made: dict[tuple[str, str | None], Job] = {}  # (stage, mixture) → its job
             for stage in stage_names:

@@ -372,6 +372,26 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[st
     return sorted(current.model_fields)
 
 
+# Settings added after runs were keyed, left out of a study job's key at the value that
+# changes nothing (the behaviour before they existed), so those runs keep their keys; any
+# other value is in the key. Dotted paths into ScenarioConfig.
+KEYED_ONLY_IF_CHANGED: dict[str, object] = {"auv.others_offsets": "diagonal"}
+
+
+def scenario_key_dict(config: ScenarioConfig) -> dict[str, Any]:
+    """The scenario as a study job's key reads it: ``model_dump(mode="json")`` without the
+    entries of ``KEYED_ONLY_IF_CHANGED`` that hold their unchanged value."""
+    data = config.model_dump(mode="json")
+    for path, unchanged in KEYED_ONLY_IF_CHANGED.items():
+        *parents, leaf = path.split(".")
+        section = data
+        for name in parents:
+            section = section[name]
+        if section.get(leaf) == unchanged:
+            del section[leaf]
+    return data
+
+
 def scenario_from_dict(data: Mapping[str, Any], source: str = "scenario") -> ScenarioConfig:
     """Validate a plain mapping as a scenario; raise ``ConfigError`` with one line on failure."""
     try:

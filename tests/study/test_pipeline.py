@@ -335,6 +335,20 @@ def test_a_changed_scenario_default_changes_every_key_of_that_scenario(tmp_path)
     assert all(base[k] != changed[k] for k in base)
 
 
+def test_squashed_offsets_are_in_the_keys_and_the_unchanged_default_is_not(tmp_path):
+    """auv.others_offsets came after runs were keyed: at "diagonal" (v1's behaviour) no key
+    names it, so those runs keep their keys; "squashed" is another run of every job."""
+    plain = build_jobs(tiny_study(), tmp_path)
+    named = build_jobs(tiny_study(overrides={"max_steps": 30,
+                                             "auv.others_offsets": "diagonal"}), tmp_path)
+    squashed = build_jobs(tiny_study(overrides={"max_steps": 30,
+                                                "auv.others_offsets": "squashed"}), tmp_path)
+    assert [j.key for j in named] == [j.key for j in plain]
+    assert all("others_offsets" not in j.spec["scenario"]["auv"] for j in plain)
+    assert all(a.key != b.key for a, b in zip(plain, squashed, strict=True))
+    assert squashed[0].spec["scenario"]["auv"]["others_offsets"] == "squashed"
+
+
 def test_only_the_first_seed_records(tmp_path):
     jobs = build_jobs(tiny_study(seeds=(0, 1)), tmp_path)
     recorded = {(j.context.method, j.context.seed): j.context.recorded
