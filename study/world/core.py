@@ -594,8 +594,8 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
         col = _O_OTHERS
         for k in range(n_auvs):
             if k != j:
-                # Squashed, the safety band (d < d_s) spans a third of the unit circle's
-                # radius rather than 4% of it; far AUVs keep their direction.
+                # Squashed, the safety band (d < d_s) spans half the unit radius rather
+                # than 3.5% of it (d_s / diagonal); far AUVs keep their direction.
                 scale = diagonal
                 if p.squashed_others:
                     scale = _pair_distance(s, b, j, k) + p.safety_distance
