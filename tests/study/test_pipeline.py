@@ -78,7 +78,11 @@ def test_presets_load_and_validate():
 def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
     hard, quick = load_study("hard"), load_study("quick")
     assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
-    different = {"name", "scenarios"}
+    # Every learner setting is the quick preset's; the expert's reward and action frame are
+    # pinned to those its committed report was made with.
+    assert hard.reward == "net-profit-steps-energy10"
+    assert hard.overrides == {**quick.overrides, "auv.action_frame": "world"}
+    different = {"name", "scenarios", "reward", "overrides"}
     assert ({k: v for k, v in hard.model_dump().items() if k not in different}
             == {k: v for k, v in quick.model_dump().items() if k not in different})
 
