@@ -29,6 +29,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from study.machine import git_commit
@@ -42,7 +43,7 @@ from study.results import (
     slug,
     write_frame,
 )
-from study.stats import Interval, improvement_matrix
+from study.stats import Interval, bootstrap_mean, improvement_matrix
 from study.world.config import load_scenario
 from study.world.io import copy_file_atomic, csv_text, write_text_atomic
 from study.world.metrics import METRIC_NAMES
@@ -472,6 +473,70 @@ def _improvement_section(runs: StudyRuns, scenarios: list[str], figures: Path) -
     return blocks
 
 
+# ------------------------------------------------------------------ paired with the controller
+
+
+PAIRED_REFERENCE = "greedy controller"  # scripted, so it flies every method's episodes too
+PAIR_KEYS = ["seed", "episode_seed"]
+
+
+def paired_differences(episodes: pd.DataFrame, method: str, reference: str, scenario: str,
+                       metric: str = "net_profit") -> np.ndarray | None:
+    """[seeds, episodes] of ``method``'s ``metric`` minus ``reference``'s on the same episode
+    (same training seed, same episode seed), or None where the two did not fly the same
+    episodes."""
+    def one(name: str) -> pd.DataFrame:
+        rows = episodes[(episodes["method"] == name) & (episodes["scenario"] == scenario)]
+        return rows[[*PAIR_KEYS, "episode", metric]]
+
+    ours, theirs = one(method), one(reference)
+    if ours.empty or len(ours) != len(theirs):
+        return None
+    joined = ours.merge(theirs, on=PAIR_KEYS, suffixes=("", "_reference"))
+    if len(joined) != len(ours):
+        return None
+    joined["difference"] = joined[metric] - joined[f"{metric}_reference"]
+    return score_matrix(joined, "difference")
+
+
+def paired_row(method: str, scenario: str, differences: np.ndarray) -> tuple[str, ...]:
+    """One row of the paired table: the mean difference [95%], bold where the interval
+    excludes 0; each seed's mean difference; the episodes won."""
+    mean = bootstrap_mean([differences])
+    cell = f"{mean.point:+.2f} [{mean.low:+.2f}, {mean.high:+.2f}]"
+    if mean.low > 0 or mean.high < 0:
+        cell = f"**{cell}**"
+    seeds = differences.mean(axis=1)
+    ahead = int((seeds > 0).sum())
+    won = int((differences > 0).sum())
+    return (method, f"`{scenario}`", cell, " / ".join(f"{d:+.2f}" for d in seeds),
+            f"{ahead} of {len(seeds)}", f"{won} of {differences.size}")
+
+
+def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
+    episodes = runs.table_episodes
+    methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, REFERENCE_METHOD)]
+    rows = [paired_row(m, s, d) for m in methods for s in scenarios
+            if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None]
+    if not rows:
+        return []
+    return [
+        Heading(2, f"Against the {PAIRED_REFERENCE}, episode for episode"),
+        Paragraph(
+            f"Every method flies the same episodes (the same episode seeds), and so does the "
+            f"scripted {PAIRED_REFERENCE}, so each episode's net profit (Eq. 10) can be "
+            "compared with the controller's on that very episode: the episode's own "
+            "difficulty, which moves every method's score together and makes most of the "
+            "seed-to-seed spread of Table I, cancels. Δ is the mean of those differences over "
+            "all episodes of all seeds (a plain mean: a missed repair is the episode that "
+            "decides the gap, which a trimmed mean would drop), with a 95% bootstrap interval "
+            "that resamples seeds, then episodes within each seed, pairs kept together; "
+            "**bold**: the interval excludes 0. Per seed: that seed's mean difference."),
+        Table(("Method", "Scenario", "Δ net profit [95%]", "Δ per seed", "seeds ahead",
+               "episodes ahead"), tuple(rows)),
+    ]
+
+
 def _learning_curves(runs: StudyRuns, scenario: str, figures: Path, table) -> list[Block]:
     from study.figures import learning_curve_figure
 
@@ -675,6 +740,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Bullets(tuple(ranking_note(table, _methods_in_order(runs), s) for s in scenarios)),
     ]
     blocks += _improvement_section(runs, scenarios, figures)
+    blocks += _paired_section(runs, scenarios)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
         blocks += [

@@ -16,6 +16,10 @@ stratum and is resampled separately, keeping its size, so no group's weight chan
 bootstrap replicates: rliable's stratified bootstrap, with the groups as its tasks. Within one
 group with a single seed the procedure reduces to an episode bootstrap.
 
+Paired differences (a learner minus the scripted controller on the very same episodes, which
+every method shares) get their plain mean with the same interval: the episode's own difficulty,
+common to both, cancels, and the mean keeps the episodes that decide the gap.
+
 Beside the IQM, pairs of methods get their probability of improvement P(X > Y) (Agarwal et al.
 2021, and rliable's ``probability_of_improvement``): the probability that a score drawn from X
 beats one drawn from Y, a tie counting one half, i.e. the Mann-Whitney U statistic divided by
@@ -82,6 +86,20 @@ def _resample_group(scores: np.ndarray, replicates: int, rng: np.random.Generato
     return scores[seeds[:, :, None], episodes].reshape(replicates, n_seeds * n_episodes)
 
 
+def _bootstrap(groups: Sequence[np.ndarray], statistic, level: float, replicates: int,
+               seed: int) -> Interval:
+    """``statistic(scores, axis)`` of all scores of ``groups`` and its percentile-bootstrap
+    interval, resampling seeds then episodes within each group (the strata)."""
+    arrays = _as_groups(groups)
+    pooled = np.concatenate([a.ravel() for a in arrays])
+    if np.isnan(pooled).any():
+        return NAN_INTERVAL
+    rng = np.random.default_rng(seed)
+    samples = np.concatenate([_resample_group(a, replicates, rng) for a in arrays], axis=1)
+    return _percentile_interval(float(statistic(pooled, axis=None)),
+                                statistic(samples, axis=1), level)
+
+
 def bootstrap_iqm(
     groups: Sequence[np.ndarray],
     level: float = 0.95,
@@ -94,13 +112,19 @@ def bootstrap_iqm(
     NaN scores (a metric a method does not have) give a NaN interval; a fixed ``seed`` makes
     the interval reproducible.
     """
-    arrays = _as_groups(groups)
-    pooled = np.concatenate([a.ravel() for a in arrays])
-    if np.isnan(pooled).any():
-        return NAN_INTERVAL
-    rng = np.random.default_rng(seed)
-    samples = np.concatenate([_resample_group(a, replicates, rng) for a in arrays], axis=1)
-    return _percentile_interval(iqm(pooled), iqm(samples, axis=1), level)
+    return _bootstrap(groups, iqm, level, replicates, seed)
+
+
+def bootstrap_mean(
+    groups: Sequence[np.ndarray],
+    level: float = 0.95,
+    replicates: int = DEFAULT_REPLICATES,
+    seed: int = 0,
+) -> Interval:
+    """The mean of all scores of ``groups`` with the same two-level interval as
+    ``bootstrap_iqm``. For paired differences (a method minus a reference on the same
+    episodes), where a trimmed mean would drop exactly the episodes that decide the gap."""
+    return _bootstrap(groups, np.mean, level, replicates, seed)
 
 
 def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> np.ndarray | float:

@@ -268,8 +268,11 @@ for _factor in THRIFT_FACTORS:
 # CRUISE_FACTORS. A uniformly dearer price (above) also pays for crawling: in turbulent water
 # the energy×20 expert drifted with the current and missed repairs. 1 m/s is the cruise at
 # which the greedy controller scores best in both quick scenarios (docs/model.md, "Thrift").
+# Above the knee a step's charge grows by 3·0.01225·K·v² per m/s (×10 scale), against the
+# approach shaping's 1 per m/s: K = 20 still pays to fly at ≈ 1.17 m/s, K = 40 puts the
+# best speed at the knee itself.
 CRUISE_SPEED_MPS = 1.0
-CRUISE_FACTORS = (10, 20)
+CRUISE_FACTORS = (10, 20, 40)
 
 
 def cruise_step_energy_j(speed_mps: float = CRUISE_SPEED_MPS) -> float:
