@@ -140,20 +140,55 @@ def test_the_cruise_rewards_price_only_the_energy_above_a_1_mps_cruise_higher(fa
                                rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("factor", [10, 20])
-def test_the_speed_rewards_charge_only_ground_speed_above_a_1_mps_cruise(factor):
+@pytest.mark.parametrize(("name", "factor", "cruise_mps"),
+                         [("speed10", 10, 1.0), ("speed20", 20, 1.0), ("speed40", 40, 1.0),
+                          ("speed40-above1.25", 40, 1.25)])
+def test_the_speed_rewards_charge_only_ground_speed_above_the_cruise(name, factor, cruise_mps):
     """net-profit-steps-speedK differs from net-profit-steps by (K − 1) × 10·ω per kJ of the
-    still-water energy of the ground speed above 1 m/s, whatever the energy the step spent."""
+    still-water energy of the ground speed above the cruise (1 m/s unless named), whatever
+    the energy the step spent."""
     state = small_state()
     state["energy_j"] = np.full_like(state["energy_j"], 40.0)  # against a current, say
     state["speed_mps"] = np.linspace(0.0, 2.0, state["speed_mps"].size).reshape(
         state["speed_mps"].shape)
     base = run_trusted(get_designed_reward("net-profit-steps").source)(state)
-    speed = run_trusted(get_designed_reward(f"net-profit-steps-speed{factor}").source)(state)
-    excess_j = 12.2262 * np.maximum(state["speed_mps"] ** 3 - 1.0, 0.0)
+    speed = run_trusted(get_designed_reward(f"net-profit-steps-{name}").source)(state)
+    excess_j = 12.2262 * np.maximum(state["speed_mps"] ** 3 - cruise_mps ** 3, 0.0)
     assert (excess_j == 0).any() and (excess_j > 0).any()
     np.testing.assert_allclose(speed - base, -(factor - 1) * 10.0 * 0.1 * excess_j / 1000.0,
                                rtol=1e-12, atol=1e-12)
+
+
+def test_the_deadline_raises_the_knee_to_the_speed_the_time_left_asks():
+    """net-profit-steps-speed40-deadline charges speed above max(1 m/s, the speed that covers
+    the distance to the target with its 20 s repair to spare): far from the limit it is
+    speed40; an AUV without a target (distance ∞) keeps the 1 m/s knee."""
+    state = small_state()
+    shape = state["speed_mps"].shape
+    state["speed_mps"] = np.full(shape, 1.8)
+    state["target_distance"] = np.full(shape, 100.0)
+    state["target_distance"].flat[0] = np.inf
+    base = run_trusted(get_designed_reward("net-profit-steps").source)(state)
+    source = get_designed_reward("net-profit-steps-speed40-deadline").source
+    early = dict(state, steps_left=np.full(shape, 900.0))  # 100 m in 880 s: cruise
+    np.testing.assert_allclose(run_trusted(source)(early), speed40_of(early),
+                               rtol=1e-12, atol=1e-12)
+    late = dict(state, steps_left=np.full(shape, 70.0))  # 100 m in 50 s: 2 m/s, free at 1.8
+    charged = run_trusted(source)(late) - base
+    assert charged.flat[0] == pytest.approx(-39 * 10.0 * 0.1 * 12.2262 * (1.8 ** 3 - 1) / 1000)
+    np.testing.assert_allclose(charged.flat[1:], 0.0, atol=1e-12)
+    hurried = dict(state, steps_left=np.full(shape, 120.0))  # 100 m in 100 s: knee 1 m/s
+    np.testing.assert_allclose(run_trusted(source)(hurried), speed40_of(hurried),
+                               rtol=1e-12, atol=1e-12)
+    between = dict(state, steps_left=np.full(shape, 82.5))  # 100 m in 62.5 s: knee 1.6 m/s
+    excess_j = 12.2262 * (1.8 ** 3 - 1.6 ** 3)
+    charged = run_trusted(source)(between) - base
+    np.testing.assert_allclose(charged.flat[1:], -39 * 10.0 * 0.1 * excess_j / 1000,
+                               rtol=1e-9)
+
+
+def speed40_of(state: dict) -> np.ndarray:
+    return run_trusted(get_designed_reward("net-profit-steps-speed40").source)(state)
 
 
 def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():

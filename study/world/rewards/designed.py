@@ -27,7 +27,7 @@ import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from study.world.config import ProfitConfig, RewardConfig, ScenarioConfig
+from study.world.config import NodeConfig, ProfitConfig, RewardConfig, ScenarioConfig
 
 DEFAULT_DESIGNED_REWARD = "paper"
 DESIGNED_REWARD_FILE = "designed_reward.json"
@@ -191,14 +191,19 @@ NET_PROFIT_STEPS_REWARD = "net-profit-steps"
 
 def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
                             cruise_knee: tuple[float, float, float] | None = None,
-                            speed_knee: tuple[float, float, float] | None = None) -> str:
+                            speed_knee: tuple[float, float, float] | None = None,
+                            deadline_repair_s: float | None = None) -> str:
     """Eq. 10's net profit paid as it accrues (×10), plus R3 and R4, with the energy price
     ``omega_per_kj`` (Eq. 10's ω: 0.1 per kJ). ``cruise_knee`` = (speed m/s, its energy in J
     per step, factor): a step's energy up to the knee at ω, above it at factor × ω.
     ``speed_knee`` = (speed m/s, J per step per (m/s)³, factor): Eq. 10's energy, plus
-    (factor − 1) × ω for the still-water energy of the ground speed above the knee."""
+    (factor − 1) × ω for the still-water energy of the ground speed above the knee. With
+    ``deadline_repair_s`` (a node's repair time, s) the speed knee rises to the speed that
+    still reaches the AUV's target and repairs it before the time limit."""
     if cruise_knee is not None and speed_knee is not None:
         raise ValueError("a cruise knee or a speed knee, not both")
+    if deadline_repair_s is not None and speed_knee is None:
+        raise ValueError("a deadline moves the speed knee: give one")
     energy, knee = 'state["energy_j"]', ""
     if speed_knee is not None:
         speed, joules_per_mps3, factor = speed_knee
@@ -208,8 +213,15 @@ def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
                 f"costs what it does.\nCRUISE_MPS = {speed!r}\n"
                 f"STILL_WATER_J_PER_MPS3 = {joules_per_mps3!r}  # J per step\n"
                 f"ABOVE_KNEE = {factor!r}\n")
+        cruise = "CRUISE_MPS"
+        if deadline_repair_s is not None:
+            knee += (f"# Near the time limit the knee rises to the speed that still reaches "
+                     f"the target and\n# repairs it in the time left: a late failure is "
+                     f"worth the dash (Eq. 10 pays it).\nREPAIR_TIME_S = "
+                     f"{deadline_repair_s!r}\n")
+            cruise = "knee_mps"
         energy = ('(state["energy_j"] + (ABOVE_KNEE - 1) * STILL_WATER_J_PER_MPS3\n'
-                  + ' ' * 44 + '* np.maximum(state["speed_mps"] ** 3 - CRUISE_MPS ** 3, 0.0))')
+                  + ' ' * 44 + f'* np.maximum(state["speed_mps"] ** 3 - {cruise} ** 3, 0.0))')
     if cruise_knee is not None:
         speed, knee_j, factor = cruise_knee
         knee = (f"# A step's energy above a cruise at {speed!r} m/s through still water "
@@ -218,6 +230,20 @@ def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
                 f"KNEE_J = {knee_j!r}  # J per step\nABOVE_KNEE = {factor!r}\n")
         energy = ('(np.minimum(state["energy_j"], KNEE_J)\n' + ' ' * 44
                   + '+ ABOVE_KNEE * np.maximum(state["energy_j"] - KNEE_J, 0.0))')
+    deadline = "" if deadline_repair_s is None else (
+        '    # The speed that reaches the target with its repair time to spare (none: cruise).\n'
+        '    time_to_go_s = np.maximum(state["steps_left"] * state["dt_s"] - REPAIR_TIME_S,\n'
+        '                              state["dt_s"])\n'
+        '    needed_mps = np.where(np.isfinite(state["target_distance"]),\n'
+        '                          state["target_distance"] / time_to_go_s, 0.0)\n'
+        '    knee_mps = np.maximum(CRUISE_MPS, needed_mps)\n')
+    deadline = "" if deadline_repair_s is None else (
+        '    # The speed that reaches the target with its repair time to spare (none: cruise).\n'
+        '    time_to_go_s = np.maximum(state["steps_left"] * state["dt_s"] - REPAIR_TIME_S,\n'
+        '                              state["dt_s"])\n'
+        '    needed_mps = np.where(np.isfinite(state["target_distance"]),\n'
+        '                          state["target_distance"] / time_to_go_s, 0.0)\n'
+        '    knee_mps = np.maximum(CRUISE_MPS, needed_mps)\n')
     return f'''\
 import numpy as np
 
@@ -230,7 +256,7 @@ SIGMA = {_PROFIT.sigma!r}  # per collision
 {knee}{_SAFETY_AND_APPROACH_WEIGHTS}
 
 def reward(state):
-    # The team's repair-rate gain this step, paid to every AUV (R2's team reading); a drop
+{deadline}    # The team's repair-rate gain this step, paid to every AUV (R2's team reading); a drop
     # from a new failure is nobody's doing and pays nothing.
     gain = np.maximum(state["repair_rate"] - state["repair_rate_previous"], 0.0)
     profit = (DELTA * gain - OMEGA_PER_KJ * {energy} / 1000.0
@@ -284,6 +310,23 @@ def cruise_step_energy_j(speed_mps: float = CRUISE_SPEED_MPS) -> float:
     return float(power_w(speed_mps, scenario.energy)) * scenario.dt_s
 
 
+def _register_speed_price(factor: int, cruise_mps: float, name: str,
+                          deadline: bool = False) -> None:
+    repair_s = NodeConfig().repair_time_s if deadline else None
+    register_designed_reward(DesignedReward(
+        name=name,
+        source=net_profit_steps_source(speed_knee=(cruise_mps,
+                                                   round(cruise_step_energy_j(1.0), 4), factor),
+                                       deadline_repair_s=repair_s),
+        description=f"{NET_PROFIT_STEPS_REWARD} with ground speed above a {cruise_mps} m/s "
+                    f"cruise charged {factor}× Eq. 10's ω for its still-water energy"
+                    + (", the knee raised to the speed the time left asks" if deadline else ""),
+        origin="built-in: the paper's Eq. 10 with a dearer speed above a cruise, measured "
+               "(docs/model.md)",
+        trusted=True,
+    ))
+
+
 # The same price on the ground speed alone ("-speedK"): as "-cruiseK", in turbulent water, the
 # energy of holding a course against the current was priced as speeding is, and the expert
 # drifted again. The speed's still-water energy is J per step per (m/s)³: the energy at 1 m/s.
@@ -298,16 +341,18 @@ for _factor in CRUISE_FACTORS:
                "(docs/model.md)",
         trusted=True,
     ))
-    register_designed_reward(DesignedReward(
-        name=f"{NET_PROFIT_STEPS_REWARD}-speed{_factor}",
-        source=net_profit_steps_source(speed_knee=(CRUISE_SPEED_MPS,
-                                                   round(cruise_step_energy_j(1.0), 4), _factor)),
-        description=f"{NET_PROFIT_STEPS_REWARD} with ground speed above a {CRUISE_SPEED_MPS} m/s "
-                    f"cruise charged {_factor}× Eq. 10's ω for its still-water energy",
-        origin="built-in: the paper's Eq. 10 with a dearer speed above a cruise, measured "
-               "(docs/model.md)",
-        trusted=True,
-    ))
+    _register_speed_price(_factor, CRUISE_SPEED_MPS, f"{NET_PROFIT_STEPS_REWARD}-speed{_factor}")
+
+
+# A knee a little above the best cruise: the learned path is less direct than the
+# controller's straight line, so the expert keeps some speed in hand for the time limit.
+FAST_CRUISE_SPEED_MPS = 1.25
+_register_speed_price(40, FAST_CRUISE_SPEED_MPS,
+                      f"{NET_PROFIT_STEPS_REWARD}-speed40-above{FAST_CRUISE_SPEED_MPS}")
+# The knee raised near the time limit: a node that fails late is reached at the speed its
+# deadline asks, priced at Eq. 10's own ω, rather than missed.
+_register_speed_price(40, CRUISE_SPEED_MPS, f"{NET_PROFIT_STEPS_REWARD}-speed40-deadline",
+                      deadline=True)
 
 
 def __getattr__(name: str) -> str:
