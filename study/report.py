@@ -513,13 +513,29 @@ def paired_row(method: str, scenario: str, differences: np.ndarray) -> tuple[str
             f"{ahead} of {len(seeds)}", f"{won} of {differences.size}")
 
 
+def paired_verdict(scenario: str, differences: dict[str, np.ndarray]) -> str:
+    """One line per scenario: the methods ahead of the controller (interval above 0), behind
+    it (interval below 0) and level with it, each with the seeds on which it is ahead."""
+    groups: dict[str, list[str]] = {"ahead": [], "level": [], "behind": []}
+    for method, d in differences.items():
+        mean = bootstrap_mean([d])
+        side = "ahead" if mean.low > 0 else "behind" if mean.high < 0 else "level"
+        groups[side].append(f"{method} ({int((d.mean(axis=1) > 0).sum())} of {len(d)} seeds)")
+    said = [f"{side}: {', '.join(names)}" for side, names in groups.items() if names]
+    return f"`{scenario}`: " + "; ".join(said) + "."
+
+
 def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
     episodes = runs.table_episodes
     methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, REFERENCE_METHOD)]
-    rows = [paired_row(m, s, d) for m in methods for s in scenarios
-            if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None]
+    found = {(m, s): d for s in scenarios for m in methods
+             if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None}
+    rows = [paired_row(m, s, found[(m, s)]) for m in methods for s in scenarios
+            if (m, s) in found]
     if not rows:
         return []
+    verdicts = tuple(paired_verdict(s, {m: d for (m, s_), d in found.items() if s_ == s})
+                     for s in scenarios if any(s_ == s for _, s_ in found))
     return [
         Heading(2, f"Against the {PAIRED_REFERENCE}, episode for episode"),
         Paragraph(
@@ -534,6 +550,9 @@ def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
             "**bold**: the interval excludes 0. Per seed: that seed's mean difference."),
         Table(("Method", "Scenario", "Δ net profit [95%]", "Δ per seed", "seeds ahead",
                "episodes ahead"), tuple(rows)),
+        Paragraph(f"Against the {PAIRED_REFERENCE} (ahead or behind: the interval excludes "
+                  "0; level: it does not; in brackets, the seeds whose mean is ahead):"),
+        Bullets(verdicts),
     ]
 
 
