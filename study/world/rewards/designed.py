@@ -237,13 +237,6 @@ def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
         '    needed_mps = np.where(np.isfinite(state["target_distance"]),\n'
         '                          state["target_distance"] / time_to_go_s, 0.0)\n'
         '    knee_mps = np.maximum(CRUISE_MPS, needed_mps)\n')
-    deadline = "" if deadline_repair_s is None else (
-        '    # The speed that reaches the target with its repair time to spare (none: cruise).\n'
-        '    time_to_go_s = np.maximum(state["steps_left"] * state["dt_s"] - REPAIR_TIME_S,\n'
-        '                              state["dt_s"])\n'
-        '    needed_mps = np.where(np.isfinite(state["target_distance"]),\n'
-        '                          state["target_distance"] / time_to_go_s, 0.0)\n'
-        '    knee_mps = np.maximum(CRUISE_MPS, needed_mps)\n')
     return f'''\
 import numpy as np
 
