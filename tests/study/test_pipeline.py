@@ -78,13 +78,17 @@ def test_presets_load_and_validate():
 def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
     hard, quick = load_study("hard"), load_study("quick")
     assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
-    # Every learner setting is the quick preset's; the expert's reward and action frame are
-    # pinned to those its committed report was made with.
+    # Every learner setting is the quick preset's; the expert's reward and action frame, and
+    # the datasets' size, are pinned to those its committed report was made with.
     assert hard.reward == "net-profit-steps-energy10"
     assert hard.overrides == {**quick.overrides, "auv.action_frame": "world"}
-    different = {"name", "scenarios", "reward", "overrides"}
+    assert hard.stages["dataset"] == {**quick.stages["dataset"], "episodes": 40}
+    assert quick.stages["dataset"]["episodes"] != 40
+    different = {"name", "scenarios", "reward", "overrides", "stages"}
     assert ({k: v for k, v in hard.model_dump().items() if k not in different}
             == {k: v for k, v in quick.model_dump().items() if k not in different})
+    assert ({k: v for k, v in hard.stages.items() if k != "dataset"}
+            == {k: v for k, v in quick.stages.items() if k != "dataset"})
 
 
 def test_a_base_lays_the_preset_under_the_file_table_by_table(tmp_path):
