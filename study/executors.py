@@ -301,11 +301,14 @@ class Schedule:
 
     Expected cost of a job = its work units × its cost group's seconds per unit: measured in
     this run (the summed wall seconds of the group's finished jobs over their summed units),
-    else its prior. A running job that reported progress (d of t steps after e seconds) has
-    e·(t − d)/d left, one that did not max(cost − e, 0). A job's chain is its remaining cost
-    plus the longest chain among the jobs that read it; ready jobs start longest chain first
-    (ties: the graph's order). The ETA is the larger of the remaining work spread over the
-    slots and the longest chain: neither can be beaten, and on a full pool the first rules."""
+    else its prior scaled by the machine's pace (the finished jobs' wall seconds over what
+    their priors predicted: the priors were measured on one machine, and a machine twice as
+    fast is so for every stage). A running job that reported progress (d of t steps after e
+    seconds) has e·(t − d)/d left, one that did not max(cost − e, 0). A job's chain is its
+    remaining cost plus the longest chain among the jobs that read it; ready jobs start longest
+    chain first (ties: the graph's order). The ETA is the larger of the remaining work spread
+    over the slots and the longest chain: neither can be beaten, and on a full pool the first
+    rules."""
 
     def __init__(self, jobs: Sequence[GraphJob], slots: int, clock: Clock,
                  progress_of: Callable[[Any], tuple[int, int] | None] | None = None) -> None:
@@ -325,12 +328,18 @@ class Schedule:
                 if need in self._readers:
                     self._readers[need].append(job.key)
         self._measured: dict[str, tuple[float, int]] = {}  # group → (seconds, units)
+        self._predicted_s = 0.0  # what the priors predicted for the finished jobs
 
     # -------------------------------------------------------------- costs
 
+    def pace(self) -> float:
+        """The finished jobs' wall seconds over their priors' seconds (1 before any)."""
+        measured_s = sum(seconds for seconds, _ in self._measured.values())
+        return measured_s / self._predicted_s if self._predicted_s > 0 else 1.0
+
     def seconds_per_unit(self, job: GraphJob) -> float:
         seconds, units = self._measured.get(job.cost_group, (0.0, 0))
-        return seconds / units if units else job.prior_s_per_unit
+        return seconds / units if units else job.prior_s_per_unit * self.pace()
 
     def remaining_s(self, key: str) -> float:
         """Expected seconds left of the job ``key`` (0 once it is no longer pending)."""
@@ -401,6 +410,7 @@ class Schedule:
         self.finished.add(job.key)
         seconds, units = self._measured.get(job.cost_group, (0.0, 0))
         self._measured[job.cost_group] = (seconds + self.clock() - began, units + job.work)
+        self._predicted_s += job.work * job.prior_s_per_unit
 
     def running_note(self) -> str:
         """Every running job: 'label d/t' where it reported its steps, else 'label Ns' (the

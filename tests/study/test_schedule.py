@@ -84,22 +84,32 @@ def test_the_eta_at_the_start_comes_from_the_priors():
     assert schedule.eta_s() == 255.0  # enough slots: the longest chain rules
 
 
-def test_a_measured_rate_replaces_the_prior_of_its_stage_only():
+def test_a_measured_rate_replaces_its_stages_prior_and_sets_the_pace_of_the_others():
     clock = FakeClock()
     jobs = study_graph()
     schedule = Schedule(jobs, 2, clock)
+    assert schedule.pace() == 1.0  # nothing measured: the priors as they are
     expert_a, expert_b = jobs[0], jobs[4]
     schedule.start(expert_a)
     clock.now = 50.0  # half its prior: 0.5 s a step
     schedule.end(expert_a, None)
     assert schedule.seconds_per_unit(expert_b) == 0.5
     assert schedule.remaining_s("expert-b") == 50.0
-    assert schedule.seconds_per_unit(jobs[2]) == 1.5  # gail: still its prior
+    # This machine runs at half the priors' time: gail's prior 1.5 s a step becomes 0.75.
+    assert schedule.pace() == 0.5
+    assert schedule.seconds_per_unit(jobs[2]) == 0.75
     failed = jobs[8]
     schedule.start(failed)
     clock.now = 60.0
     schedule.end(failed, "RuntimeError: no")  # a failure measures nothing
-    assert schedule.seconds_per_unit(jobs[9]) == 3.0
+    assert schedule.pace() == 0.5 and schedule.seconds_per_unit(jobs[9]) == 1.5
+    dataset_a = jobs[1]
+    schedule.start(dataset_a)
+    clock.now = 70.0  # 10 units in 10 s against a prior of 5 s
+    schedule.end(dataset_a, None)
+    assert schedule.seconds_per_unit(dataset_a) == 1.0  # its own stage: measured
+    assert schedule.pace() == 60.0 / 105.0  # all finished seconds over all their priors'
+    assert schedule.seconds_per_unit(jobs[3]) == 2.0 * 60.0 / 105.0
 
 
 def test_a_running_job_that_reports_its_steps_is_estimated_from_them():
