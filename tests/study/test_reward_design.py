@@ -142,7 +142,7 @@ def test_the_cruise_rewards_price_only_the_energy_above_a_1_mps_cruise_higher(fa
 
 @pytest.mark.parametrize(("name", "factor", "cruise_mps"),
                          [("speed10", 10, 1.0), ("speed20", 20, 1.0), ("speed40", 40, 1.0),
-                          ("speed40-above1.25", 40, 1.25)])
+                          ("speed40-above1.25", 40, 1.25), ("speed40-above1.5", 40, 1.5)])
 def test_the_speed_rewards_charge_only_ground_speed_above_the_cruise(name, factor, cruise_mps):
     """net-profit-steps-speedK differs from net-profit-steps by (K − 1) × 10·ω per kJ of the
     still-water energy of the ground speed above the cruise (1 m/s unless named), whatever

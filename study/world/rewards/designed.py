@@ -339,9 +339,9 @@ for _factor in CRUISE_FACTORS:
 
 # A knee a little above the best cruise: the learned path is less direct than the
 # controller's straight line, so the expert keeps some speed in hand for the time limit.
-FAST_CRUISE_SPEED_MPS = 1.25
-_register_speed_price(40, FAST_CRUISE_SPEED_MPS,
-                      f"{NET_PROFIT_STEPS_REWARD}-speed40-above{FAST_CRUISE_SPEED_MPS}")
+FAST_CRUISE_SPEEDS_MPS = (1.25, 1.5)
+for _cruise in FAST_CRUISE_SPEEDS_MPS:
+    _register_speed_price(40, _cruise, f"{NET_PROFIT_STEPS_REWARD}-speed40-above{_cruise}")
 # The knee raised near the time limit: a node that fails late is reached at the speed its
 # deadline asks, priced at Eq. 10's own ω, rather than missed.
 _register_speed_price(40, CRUISE_SPEED_MPS, f"{NET_PROFIT_STEPS_REWARD}-speed40-deadline",
