@@ -499,28 +499,50 @@ def paired_differences(episodes: pd.DataFrame, method: str, reference: str, scen
     return score_matrix(joined, "difference")
 
 
-def paired_row(method: str, scenario: str, differences: np.ndarray) -> tuple[str, ...]:
+@dataclass(frozen=True)
+class Paired:
+    """One method against the controller in one scenario: the [seeds, episodes] differences
+    and their mean with its interval (bootstrapped once, for the table and the verdict)."""
+
+    method: str
+    scenario: str
+    differences: np.ndarray
+    mean: Interval
+
+    @property
+    def side(self) -> str:
+        """ahead or behind where the interval excludes 0, else level."""
+        return "ahead" if self.mean.low > 0 else "behind" if self.mean.high < 0 else "level"
+
+    @property
+    def seeds_ahead(self) -> int:
+        return int((self.differences.mean(axis=1) > 0).sum())
+
+
+def paired(method: str, scenario: str, differences: np.ndarray) -> Paired:
+    return Paired(method, scenario, differences, bootstrap_mean([differences]))
+
+
+def paired_row(pair: Paired) -> tuple[str, ...]:
     """One row of the paired table: the mean difference [95%], bold where the interval
     excludes 0; each seed's mean difference; the episodes won."""
-    mean = bootstrap_mean([differences])
+    mean, differences = pair.mean, pair.differences
     cell = f"{mean.point:+.2f} [{mean.low:+.2f}, {mean.high:+.2f}]"
-    if mean.low > 0 or mean.high < 0:
+    if pair.side != "level":
         cell = f"**{cell}**"
     seeds = differences.mean(axis=1)
-    ahead = int((seeds > 0).sum())
-    won = int((differences > 0).sum())
-    return (method, f"`{scenario}`", cell, " / ".join(f"{d:+.2f}" for d in seeds),
-            f"{ahead} of {len(seeds)}", f"{won} of {differences.size}")
+    return (pair.method, f"`{pair.scenario}`", cell, " / ".join(f"{d:+.2f}" for d in seeds),
+            f"{pair.seeds_ahead} of {len(seeds)}",
+            f"{int((differences > 0).sum())} of {differences.size}")
 
 
-def paired_verdict(scenario: str, differences: dict[str, np.ndarray]) -> str:
+def paired_verdict(scenario: str, pairs: Sequence[Paired]) -> str:
     """One line per scenario: the methods ahead of the controller (interval above 0), behind
     it (interval below 0) and level with it, each with the seeds on which it is ahead."""
     groups: dict[str, list[str]] = {"ahead": [], "level": [], "behind": []}
-    for method, d in differences.items():
-        mean = bootstrap_mean([d])
-        side = "ahead" if mean.low > 0 else "behind" if mean.high < 0 else "level"
-        groups[side].append(f"{method} ({int((d.mean(axis=1) > 0).sum())} of {len(d)} seeds)")
+    for pair in pairs:
+        groups[pair.side].append(
+            f"{pair.method} ({pair.seeds_ahead} of {len(pair.differences)} seeds)")
     said = [f"{side}: {', '.join(names)}" for side, names in groups.items() if names]
     return f"`{scenario}`: " + "; ".join(said) + "."
 
@@ -528,14 +550,13 @@ def paired_verdict(scenario: str, differences: dict[str, np.ndarray]) -> str:
 def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
     episodes = runs.table_episodes
     methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, REFERENCE_METHOD)]
-    found = {(m, s): d for s in scenarios for m in methods
-             if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None}
-    rows = [paired_row(m, s, found[(m, s)]) for m in methods for s in scenarios
-            if (m, s) in found]
-    if not rows:
+    found = [paired(m, s, d) for m in methods for s in scenarios
+             if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None]
+    if not found:
         return []
-    verdicts = tuple(paired_verdict(s, {m: d for (m, s_), d in found.items() if s_ == s})
-                     for s in scenarios if any(s_ == s for _, s_ in found))
+    rows = tuple(paired_row(pair) for pair in found)
+    verdicts = tuple(paired_verdict(s, [p for p in found if p.scenario == s])
+                     for s in scenarios if any(p.scenario == s for p in found))
     return [
         Heading(2, f"Against the {PAIRED_REFERENCE}, episode for episode"),
         Paragraph(
@@ -549,7 +570,7 @@ def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
             "that resamples seeds, then episodes within each seed, pairs kept together; "
             "**bold**: the interval excludes 0. Per seed: that seed's mean difference."),
         Table(("Method", "Scenario", "Δ net profit [95%]", "Δ per seed", "seeds ahead",
-               "episodes ahead"), tuple(rows)),
+               "episodes ahead"), rows),
         Paragraph(f"Against the {PAIRED_REFERENCE} (ahead or behind: the interval excludes "
                   "0; level: it does not; in brackets, the seeds whose mean is ahead):"),
         Bullets(verdicts),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from study.report import paired_differences, paired_row, paired_verdict
+from study.report import paired, paired_differences, paired_row, paired_verdict
 from study.stats import bootstrap_iqm, bootstrap_mean
 
 
@@ -56,23 +56,23 @@ def test_the_mean_keeps_the_episode_that_decides_the_gap():
 
 def test_a_row_bolds_an_interval_clear_of_zero_and_counts_seeds_and_episodes():
     ahead = np.array([[2.0, 3.0, 1.0], [1.0, 2.0, 4.0]])
-    method, scenario, cell, per_seed, seeds, won = paired_row("IQL", "calm", ahead)
+    method, scenario, cell, per_seed, seeds, won = paired_row(paired("IQL", "calm", ahead))
     assert (method, scenario) == ("IQL", "`calm`")
     assert cell.startswith("**+2.17 [") and cell.endswith("]**")
     assert per_seed == "+2.00 / +2.33"
     assert (seeds, won) == ("2 of 2", "6 of 6")
     mixed = np.array([[2.0, -3.0, 1.0], [-1.0, 0.0, -4.0]])
-    _, _, cell, per_seed, seeds, won = paired_row("BC", "turbulent", mixed)
+    _, _, cell, per_seed, seeds, won = paired_row(paired("BC", "turbulent", mixed))
     assert not cell.startswith("**")
     assert per_seed == "+0.00 / -1.67"
     assert (seeds, won) == ("0 of 2", "2 of 6")
 
 
 def test_the_verdict_sorts_methods_by_their_interval_and_counts_their_seeds():
-    line = paired_verdict("calm", {
-        "IQL": np.array([[2.0, 3.0, 1.0], [1.0, 2.0, 4.0]]),
-        "BC": np.array([[2.0, -3.0, 1.0], [-1.0, 0.0, -4.0]]),
-        "GAIL": np.array([[-2.0, -3.0, -1.0], [-1.0, -2.0, -4.0]]),
-    })
+    line = paired_verdict("calm", [
+        paired("IQL", "calm", np.array([[2.0, 3.0, 1.0], [1.0, 2.0, 4.0]])),
+        paired("BC", "calm", np.array([[2.0, -3.0, 1.0], [-1.0, 0.0, -4.0]])),
+        paired("GAIL", "calm", np.array([[-2.0, -3.0, -1.0], [-1.0, -2.0, -4.0]])),
+    ])
     assert line == ("`calm`: ahead: IQL (2 of 2 seeds); level: BC (0 of 2 seeds); "
                     "behind: GAIL (0 of 2 seeds).")
