@@ -9,17 +9,20 @@ as in a study, one job at a time):
 
 so the difference of the two walls over the difference of their units is the stage's rate
 after its fixed costs (start-up, SAC's random-action warm-up, the final evaluation), and the
-intercept is those fixed costs. The larger budget adds a stage's usual extra units, or fewer
-where the small probe shows that they would take more than about a minute. The evaluations
-of every method are probed the same way (episodes). MAICQL and IQL are also probed with
-``precision = "bf16"`` (CPU autocast) on the same data, from a tenth of the fp32 budget: a
-CPU without bf16 instructions emulates it at many times the fp32 cost. The probes of the offline learners evaluate only at their end; the full budget's
-evaluations every ``eval_every`` steps are added at the per-episode cost that the learner's
-own evaluation job measured.
+intercept is those fixed costs (negative where a probe's first units are cheaper than the
+rest: SAC's random warm-up transitions carry no gradient step). A throwaway run of the smoke
+preset first pays the process's imports and compilation. The larger budget adds a stage's
+usual extra units, or fewer where the small probe shows that they would take more than about
+a minute. The evaluations of every method are probed the same way (episodes). MAICQL and IQL
+are also probed with ``precision = "bf16"`` (CPU autocast) on the same data, from a tenth of
+the fp32 budget: a CPU without bf16 instructions emulates it at many times the fp32 cost. The
+probes of the offline learners evaluate only at their end; the full budget's evaluations
+every ``eval_every`` steps are added at the per-episode cost that the learner's own
+evaluation job measured.
 
-Every job of the full preset then costs ``fixed + work × seconds_per_unit`` of its stage; the
-benchmark prints, per stage, the rate, one job and all jobs, and the totals: core-hours, the
-wall time on this machine's cores (at least the sum over the cores, at least the longest
+Every job of the full preset then costs ``intercept + work × seconds_per_unit`` of its stage;
+the benchmark prints, per stage, the rate, one job and all jobs, and the totals: core-hours,
+the wall time on this machine's cores (at least the sum over the cores, at least the longest
 chain), and the longest chain of jobs (the wall time on a cluster with a core per job).
 Learning curves are not measured here: a budget's cost assumes its rate stays what it was at
 the probe's size (SAC's replay buffer sampling does not grow with its size; the checkpoints'
@@ -136,6 +139,11 @@ def measure(preset: StudyConfig, quick: bool) -> dict[str, dict[str, Rate]]:
     probes' experts and datasets (the same budgets, the same keys)."""
     small = {stage: spec[1] for stage, spec in PROBES.items()}
     with tempfile.TemporaryDirectory() as tmp:
+        # Imports, compilation and first allocations happen once per process: in a throwaway
+        # run of every code path (the smoke preset), not in the first probe they would inflate.
+        smoke = load_study("smoke")
+        _run(smoke.model_copy(update={"scenarios": smoke.scenarios[:1]}), Path(tmp) / "warm-up",
+             "nothing, warming up (the smoke preset, not timed)")
         size0, size1 = Path(tmp) / "small", Path(tmp) / "large"
         walls0 = _run(probe_config(preset, small, EVALUATION_PROBE[0]), size0,
                       "fp32, small budgets")
@@ -197,7 +205,9 @@ UNITS = {"expert": "transitions", "gail": "transitions", "dataset": "episodes",
 def rate_text(group: str, rate: Rate) -> str:
     """Units/s where a unit is short (transitions, gradient steps), else seconds per unit."""
     unit = UNITS.get(group, "episode")
-    if rate.s_per_unit and rate.s_per_unit < 0.5:
+    if rate.s_per_unit == 0:  # the larger probe took no longer: lost in the fixed cost's noise
+        return "too small to measure"
+    if rate.s_per_unit < 0.5:
         return f"{1 / rate.s_per_unit:,.1f} {unit}/s"
     return f"{rate.s_per_unit:.2f} s per {unit.rstrip('s')}"
 
@@ -205,7 +215,7 @@ def rate_text(group: str, rate: Rate) -> str:
 def table(jobs: Sequence[Job], rates: dict[str, dict[str, Rate]], cores: int) -> str:
     """The per-stage table and the totals, fp32 and with bf16 where it is faster."""
     stages = list(dict.fromkeys(j.cost_group for j in jobs))
-    lines = ["| stage | jobs | units per job | rate | fixed s | one job | all jobs |",
+    lines = ["| stage | jobs | units per job | rate | intercept s | one job | all jobs |",
              "|---|---|---|---|---|---|---|"]
     for precision in ("fp32", "bf16"):
         for group in stages:
