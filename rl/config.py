@@ -57,7 +57,8 @@ def hidden_field(default: tuple[int, ...] = (256, 256)) -> Any:
 
 def precision_field() -> Any:
     return Field("fp32", description="fp32, or bf16 (matmuls under CPU autocast, optimiser "
-                 "state in fp32)")
+                 "state in fp32; fast only on a CPU with avx512_bf16 or amx_bf16, emulated "
+                 "and many times slower elsewhere)")
 
 
 Model = TypeVar("Model", bound="ConfigModel")

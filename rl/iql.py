@@ -40,7 +40,7 @@ import torch
 from pydantic import Field
 
 from rl.config import CriticConfig, Number, Precision, precision_field
-from rl.networks import BatchedMLP, actor_and_twin_critics, bf16_autocast
+from rl.networks import BatchedMLP, actor_and_twin_critics, bf16_autocast, warn_if_bf16_is_emulated
 
 
 class IQLConfig(CriticConfig):
@@ -75,6 +75,7 @@ class IQL:
         self.config = config = config or IQLConfig()
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
         self.device = torch.device(device)
+        warn_if_bf16_is_emulated(self.device, config.precision)
         self.actor, self.critic, self.critic_target, init = actor_and_twin_critics(
             n_agents, obs_dim, act_dim, config.hidden, seeds, self.device)
         self.value = BatchedMLP(n_agents, [obs_dim, *config.hidden, 1], init).to(self.device)

@@ -33,7 +33,13 @@ import torch
 from pydantic import Field
 
 from rl.config import CriticConfig, Integer, Number, Precision, precision_field
-from rl.networks import actor_and_twin_critics, bf16_autocast, draws_on, optimiser_step
+from rl.networks import (
+    actor_and_twin_critics,
+    bf16_autocast,
+    draws_on,
+    optimiser_step,
+    warn_if_bf16_is_emulated,
+)
 
 
 class MAICQLConfig(CriticConfig):
@@ -69,6 +75,7 @@ class MAICQL:
         self.config = config = config or MAICQLConfig()
         self.n_agents, self.obs_dim, self.act_dim = n_agents, obs_dim, act_dim
         self.device = torch.device(device)
+        warn_if_bf16_is_emulated(self.device, config.precision)
         self.actor, self.critic, self.critic_target, init = actor_and_twin_critics(
             n_agents, obs_dim, act_dim, config.hidden, seeds, self.device)
         self.log_alpha = torch.full((n_agents, 1), math.log(config.initial_alpha),

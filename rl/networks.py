@@ -12,7 +12,9 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from torch import nn
@@ -158,6 +160,35 @@ def optimiser_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None
 def bf16_autocast(device: torch.device, enabled: bool) -> torch.autocast:
     """An autocast region of bf16 matmuls on ``device``'s kind (off unless ``enabled``)."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
+
+
+BF16_CPU_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})  # what makes a CPU's bf16 matmuls fast
+
+
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags as Linux lists them; empty where they cannot be read."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.partition(":")[2].split())
+    return frozenset()
+
+
+def warn_if_bf16_is_emulated(device: torch.device, precision: str) -> None:
+    """Warn when bf16 is asked of a CPU that has no bf16 instructions: torch then emulates
+    it, and a step costs many times a fp32 one (about 23× for MAICQL on an AVX2 AMD EPYC,
+    ``nox -s bench -- stages``), where AVX-512 with AMX made it 2.2× faster."""
+    if precision != "bf16" or device.type != "cpu":
+        return
+    flags = cpu_flags()
+    if flags and not flags & BF16_CPU_FLAGS:
+        warnings.warn("precision 'bf16' on a CPU without bf16 instructions (neither avx512_bf16 "
+                      "nor amx_bf16): torch emulates it, many times slower than fp32 (about "
+                      "23x for MAICQL on an AVX2 AMD EPYC); use precision 'fp32' here",
+                      stacklevel=3)
 
 
 def draws_on(device: torch.device, *draws: torch.Tensor) -> torch.Tensor:

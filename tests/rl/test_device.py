@@ -4,11 +4,13 @@ equal the learners built without one; what a GPU-less machine and report record.
 
 from __future__ import annotations
 
+import warnings
 from types import SimpleNamespace
 
 import pytest
 import torch
 
+import rl.networks
 from rl.bc import BC, BCConfig
 from rl.device import resolve_device
 from rl.iql import IQL, IQLConfig
@@ -111,3 +113,22 @@ def test_a_gpu_less_machine_and_its_report_say_so(monkeypatch, tmp_path):
     assert "maicql: cuda:0" in _device_note(runs)
     del folders[("maicql", "calm", 0)]
     assert _device_note(runs).startswith("Learners' device: the CPU (every learner job)")
+
+
+@pytest.mark.parametrize(("flags", "warns"), [
+    ({"avx2", "fma"}, True),              # an AVX2 CPU: bf16 is emulated
+    ({"avx2", "avx512f", "amx_bf16"}, False),
+    ({"avx512f", "avx512_bf16"}, False),
+    (set(), False),                       # flags unknown (not Linux): no guess
+])
+def test_bf16_on_a_cpu_without_bf16_instructions_warns(monkeypatch, flags, warns):
+    monkeypatch.setattr(rl.networks, "cpu_flags", lambda: frozenset(flags))
+    for learner, config in ((MAICQL, MAICQLConfig), (IQL, IQLConfig)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            learner(2, 4, 2, [1, 2], config(hidden=(8, 8), precision="bf16"))
+            learner(2, 4, 2, [1, 2], config(hidden=(8, 8)))  # fp32: never a warning
+        messages = [str(w.message) for w in caught]
+        assert len(messages) == int(warns), messages
+        if warns:
+            assert "without bf16 instructions" in messages[0] and "fp32" in messages[0]
