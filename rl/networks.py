@@ -179,15 +179,15 @@ def cpu_flags() -> frozenset[str]:
 
 def warn_if_bf16_is_emulated(device: torch.device, precision: str) -> None:
     """Warn when bf16 is asked of a CPU that has no bf16 instructions: torch then emulates
-    it, and a step costs many times a fp32 one (about 23× for MAICQL on an AVX2 AMD EPYC,
+    it, and a step costs many times a fp32 one (8-23× for MAICQL on an AVX2 AMD EPYC,
     ``nox -s bench -- stages``), where AVX-512 with AMX made it 2.2× faster."""
     if precision != "bf16" or device.type != "cpu":
         return
     flags = cpu_flags()
     if flags and not flags & BF16_CPU_FLAGS:
         warnings.warn("precision 'bf16' on a CPU without bf16 instructions (neither avx512_bf16 "
-                      "nor amx_bf16): torch emulates it, many times slower than fp32 (about "
-                      "23x for MAICQL on an AVX2 AMD EPYC); use precision 'fp32' here",
+                      "nor amx_bf16): torch emulates it, many times slower than fp32 (8-23x "
+                      "for MAICQL on an AVX2 AMD EPYC); use precision 'fp32' here",
                       stacklevel=3)
 
 
