@@ -213,7 +213,8 @@ def rate_text(group: str, rate: Rate) -> str:
 
 
 def table(jobs: Sequence[Job], rates: dict[str, dict[str, Rate]], cores: int) -> str:
-    """The per-stage table and the totals, fp32 and with bf16 where it is faster."""
+    """The per-stage table (fp32 rows, then the bf16 rows of ``BF16_STAGES``) and the totals,
+    in fp32 and with those stages in bf16."""
     stages = list(dict.fromkeys(j.cost_group for j in jobs))
     lines = ["| stage | jobs | units per job | rate | intercept s | one job | all jobs |",
              "|---|---|---|---|---|---|---|"]
