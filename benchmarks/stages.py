@@ -219,13 +219,13 @@ def table(jobs: Sequence[Job], rates: dict[str, dict[str, Rate]], cores: int) ->
     lines = ["| stage | jobs | units per job | rate | intercept s | one job | all jobs |",
              "|---|---|---|---|---|---|---|"]
     for precision in ("fp32", "bf16"):
+        chosen = {**rates["fp32"], **(rates["bf16"] if precision == "bf16" else {})}
         for group in stages:
             rate = rates[precision].get(group)
             if rate is None:
                 continue
             members = [j for j in jobs if j.cost_group == group]
-            chosen = {**rates["fp32"], **(rates["bf16"] if precision == "bf16" else {})}
-            each = [project(members, chosen)[j.key] for j in members]
+            each = list(project(members, chosen).values())
             label = group if precision == "fp32" else f"{group} (bf16)"
             lines.append(f"| {label} | {len(members)} | {members[0].work} | "
                          f"{rate_text(group, rate)} | {rate.fixed_s:.1f} | "
@@ -246,9 +246,9 @@ def table(jobs: Sequence[Job], rates: dict[str, dict[str, Rate]], cores: int) ->
 def run(quick: bool = False, preset: str = "paper") -> None:
     from study.machine import describe_machine
 
-    preset_name, config = preset, load_study(preset)
+    config = load_study(preset)
     machine = describe_machine()
-    print(f"== What the {preset_name} preset costs, per stage{' (quick)' if quick else ''}: "
+    print(f"== What the {preset} preset costs, per stage{' (quick)' if quick else ''}: "
           f"{machine['cpu']}, {machine['cores']} cores, one torch thread per job ==")
     rates = measure(config, quick)
     with tempfile.TemporaryDirectory() as tmp:
