@@ -57,6 +57,9 @@ EXPERT_OPTIONS = ("scenario", "steps", "seed", "n_worlds", "checkpoint_every", "
 SHAPING_OPTIONS = ("reward_scale", "approach_shaping")  # train-expert's alone
 SAC_OPTIONS = ("learning_starts", "batch_size", "buffer_size", "gradient_steps", "hidden",
                "learning_rate", "gamma")
+# GAILConfig's fields that train-gail takes as options (its hidden, learning rate and batch
+# size would clash with the generators' SAC options of the same names).
+DISCRIMINATOR_OPTIONS = ("update_every", "gradient_penalty")
 RUN_RECORD = ("source",)  # an OfflineConfig's field that is no option
 
 
@@ -358,7 +361,8 @@ def _train_gail(args: argparse.Namespace) -> int:
                     raise ConfigError("--dataset FILE is required (the expert demonstrations)")
                 if (out / "checkpoints" / "latest").exists():
                     raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
-                trainer = GAILTrainer(config, out, GAILConfig(dataset=args.dataset))
+                trainer = GAILTrainer(config, out, GAILConfig(
+                    dataset=args.dataset, **given(args, DISCRIMINATOR_OPTIONS)))
         except (DatasetError, ValueError) as err:
             if isinstance(err, ConfigError):
                 raise
@@ -512,6 +516,7 @@ def _add_output_options(parser: argparse.ArgumentParser, resume_help: str) -> No
 
 
 def _parser() -> argparse.ArgumentParser:
+    from rl.gail import GAILConfig
     from rl.offline import OfflineConfig
 
     parser = _Parser(prog="python -m rl")
@@ -546,6 +551,8 @@ def _parser() -> argparse.ArgumentParser:
     gail = sub.add_parser("train-gail", help="GAIL: discriminators + SAC generators")
     gail.add_argument("--dataset", default=None, help="expert dataset file (rl collect)")
     _add_run_options(gail)
+    add_options(gail, GAILConfig, DISCRIMINATOR_OPTIONS,
+                notes={name: "the discriminators" for name in DISCRIMINATOR_OPTIONS})
     return parser
 
 

@@ -252,33 +252,59 @@ def offline_policy(stage: str) -> Callable[[ScenarioConfig, int, Mapping[str, Pa
 # ------------------------------------------------------------------ GAIL
 
 
+def _gail_parts(settings: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A ``[stages.gail]`` table split into the generators' settings (an ``ExpertConfig``'s)
+    and its ``discriminator`` table (a ``GAILConfig``'s, less the dataset: the job's input)."""
+    generators = dict(settings)
+    discriminator = generators.pop("discriminator", {})
+    if not isinstance(discriminator, Mapping):
+        raise ConfigError(f"stages.gail.discriminator: must be a table of GAIL's discriminator "
+                          f"settings, got {discriminator!r}")
+    if "dataset" in discriminator:
+        raise ConfigError("stages.gail.discriminator.dataset: set by the study (the dataset "
+                          "stage's output), not per stage")
+    return generators, dict(discriminator)
+
+
+def _gail_discriminator(discriminator: Mapping[str, Any], dataset: str = DATASET_FILE):
+    from rl.config import check_settings
+    from rl.gail import GAILConfig
+
+    return check_settings(GAILConfig, {"dataset": dataset, **discriminator},
+                          "stages.gail.discriminator")
+
+
 def check_gail_settings(settings: dict[str, Any]) -> None:
-    _expert_config("gail", settings)
+    generators, discriminator = _gail_parts(settings)
+    _expert_config("gail", generators)
+    _gail_discriminator(discriminator)
 
 
 def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
-    """The generators' full ``ExpertConfig`` and, under ``discriminator``, ``GAILConfig``'s
-    defaults (the study sets none of them; the dataset is the job's input)."""
-    from rl.gail import GAILConfig
-
-    generators = _expert_key_settings(_expert_config("gail", settings))
-    discriminator = GAILConfig(dataset=DATASET_FILE).model_dump(mode="json",
-                                                               exclude={"dataset"})
-    return {**generators, "discriminator": discriminator}
+    """The generators' full ``ExpertConfig`` and, under ``discriminator``, the full
+    ``GAILConfig`` less the dataset (the job's input) and less a gradient penalty of 0: the
+    field came after the runs of the committed reports, which it leaves as they were, so their
+    keys stay as they were too."""
+    generators, discriminator = _gail_parts(settings)
+    config = _gail_discriminator(discriminator)
+    exclude = {"dataset"} | ({"gradient_penalty"} if config.gradient_penalty == 0 else set())
+    return {**_expert_key_settings(_expert_config("gail", generators)),
+            "discriminator": config.model_dump(mode="json", exclude=exclude)}
 
 
 def train_gail(context: StageContext) -> None:
-    from rl.gail import GAILConfig, GAILTrainer
+    from rl.gail import GAILTrainer
 
     out = context.out_dir
     if (out / "checkpoints" / "latest").exists():
         GAILTrainer.resume(out, device=context.settings.get("device", "auto")).train(
             progress=False)
         return
-    config = _expert_config("gail", context.settings, context.scenario_source,
+    generators, discriminator = _gail_parts(context.settings)
+    config = _expert_config("gail", generators, context.scenario_source,
                             context.overrides, context.seed)
     dataset = str(context.inputs["dataset"] / DATASET_FILE)
-    GAILTrainer(config, out, GAILConfig(dataset=dataset)).train(progress=False)
+    GAILTrainer(config, out, _gail_discriminator(discriminator, dataset)).train(progress=False)
 
 
 def sac_policy(stage: str) -> Callable[[ScenarioConfig, int, Mapping[str, Path]], Policy]:

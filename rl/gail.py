@@ -47,11 +47,13 @@ class Discriminator:
     """D_j(s, a) for every agent, batched; ``update`` is one step of L_D."""
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
-                 seeds: list[int], learning_rate: float, device: str = "cpu") -> None:
+                 seeds: list[int], learning_rate: float, device: str = "cpu",
+                 gradient_penalty: float = 0.0) -> None:
         # Initialised on the CPU (the agents' generators are CPU ones), then moved.
         self.net = BatchedMLP(n_agents, [obs_dim + act_dim, *hidden, 1],
                               agent_generators(seeds)).to(device)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=learning_rate)
+        self.gradient_penalty = gradient_penalty
 
     def logits(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
@@ -71,10 +73,24 @@ class Discriminator:
         bce = torch.nn.functional.binary_cross_entropy_with_logits
         loss = (bce(expert, torch.ones_like(expert), reduction="none").mean(dim=1)
                 + bce(generated, torch.zeros_like(generated), reduction="none").mean(dim=1)).sum()
+        if self.gradient_penalty > 0:
+            loss = loss + self.gradient_penalty * self._penalty(batch)
         optimiser_step(self.optimizer, loss)
         return {"discriminator_loss": loss.item() / expert.shape[0],
                 "expert_accuracy": (expert > 0).float().mean().item(),
                 "generator_accuracy": (generated < 0).float().mean().item()}
+
+    def _penalty(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Σ_j E[(‖∇_x D_j(x)‖ − 1)²] at points x on the segments between expert and generator
+        pairs, at the fractions ``batch["mix"]`` [N, B, 1] (Gulrajani et al. 2017; the
+        discriminator of DAC, Kostrikov et al. 2019): a discriminator that cannot turn sharply
+        from expert to generator keeps paying the generator for coming closer."""
+        expert = torch.cat([batch["expert_observations"], batch["expert_actions"]], dim=-1)
+        generated = torch.cat([batch["observations"], batch["actions"]], dim=-1)
+        mix = batch["mix"]
+        points = (mix * expert + (1.0 - mix) * generated).requires_grad_(True)
+        (gradient,) = torch.autograd.grad(self.net(points).sum(), points, create_graph=True)
+        return ((gradient.norm(dim=-1) - 1.0) ** 2).mean(dim=1).sum()
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict()}
@@ -100,6 +116,9 @@ class GAILConfig(ConfigModel):
                                 "discriminator update, from the demonstrations and the buffers")
     update_every: Integer = Field(4, ge=1, le=1_000_000, description="batched steps between "
                                   "discriminator updates")
+    gradient_penalty: Number = Field(0.0, ge=0, le=1_000, description="λ of the gradient "
+                                     "penalty on the discriminator, (‖∇D‖ − 1)² between expert "
+                                     "and generator inputs (DAC's 10); 0: none")
 
 
 def read_gail_config(path: Path) -> GAILConfig:
@@ -134,7 +153,7 @@ class GAILTrainer(MAISACTrainer):
         self.discriminator = Discriminator(n_agents, obs_dim, act_dim, gail.hidden,
                                            [seeding.discriminator_seed(config.seed, j)
                                             for j in range(n_agents)], gail.learning_rate,
-                                           device)
+                                           device, gail.gradient_penalty)
         self._disc_batches = torch.Generator().manual_seed(
             seeding.discriminator_batch_seed(config.seed))
         super().__init__(config, out_dir)  # attaches the rewards (models_ready)
@@ -187,6 +206,9 @@ class GAILTrainer(MAISACTrainer):
                  "expert_actions": self._expert["actions"][:, index],
                  "observations": torch.stack(generated_obs).float().to(self.device),
                  "actions": torch.stack(generated_act).float().to(self.device)}
+        if self.gail.gradient_penalty > 0:  # drawn only then: runs without it are unchanged
+            batch["mix"] = torch.rand((len(self.models), self.gail.batch_size, 1),
+                                      generator=self._disc_batches).to(self.device)
         stats = self.discriminator.update(batch)
         for model in self.models:
             for key, value in stats.items():

@@ -64,6 +64,38 @@ def test_discriminator_separates_expert_from_generator_data():
                      > disc.agent_reward(0, gen_obs[0], gen_act[0]))
 
 
+def test_the_gradient_penalty_is_the_input_gradients_distance_from_norm_one():
+    """A linear discriminator D_j(x) = w_j·x + b_j has the gradient w_j everywhere, so the
+    penalty is Σ_j (‖w_j‖ − 1)² wherever the interpolation points fall."""
+    disc = Discriminator(2, 3, 2, (), [0, 1], learning_rate=1e-2, gradient_penalty=10.0)
+    generator = torch.Generator().manual_seed(1)
+    batch = {name: torch.randn(2, 16, size, generator=generator) for name, size in (
+        ("expert_observations", 3), ("expert_actions", 2), ("observations", 3),
+        ("actions", 2))}
+    batch["mix"] = torch.rand(2, 16, 1, generator=generator)
+    weights = disc.net.layers[0].weight.detach()  # [N, in, out = 1]
+    expected = ((weights.squeeze(-1).norm(dim=-1) - 1.0) ** 2).sum()
+    assert torch.allclose(disc._penalty(batch), expected, atol=1e-6)
+    # Its step moves each w_j's norm towards 1.
+    with torch.no_grad():
+        disc.net.layers[0].weight.mul_(5.0 / weights.squeeze(-1).norm(dim=-1)[:, None, None])
+    before = disc._penalty(batch).item()
+    for _ in range(20):
+        disc.update(batch)
+    assert disc._penalty(batch).item() < before
+
+
+def test_a_gradient_penalty_changes_the_run_and_is_recorded(dataset, tmp_path):
+    plain = GAILTrainer(tiny(steps=160), tmp_path / "a", gail_config(dataset))
+    plain.train(progress=False)
+    penalised = GAILTrainer(tiny(steps=160), tmp_path / "b",
+                            gail_config(dataset).model_copy(update={"gradient_penalty": 10.0}))
+    penalised.train(progress=False)
+    assert not torch.equal(plain.discriminator.net.layers[0].weight,
+                           penalised.discriminator.net.layers[0].weight)
+    assert GAILTrainer.resume(tmp_path / "b").gail.gradient_penalty == 10.0
+
+
 def test_resumed_gail_equals_an_uninterrupted_run(dataset, tmp_path):
     straight = GAILTrainer(tiny(), tmp_path / "a", gail_config(dataset))
     straight.train(progress=False)

@@ -679,6 +679,26 @@ def test_an_unknown_designed_reward_fails_at_load(tmp_path):
         tiny_study(reward="nowhere")
 
 
+def test_gails_discriminator_settings_are_in_its_key_and_checked():
+    """GAIL's discriminator table is in its key; a gradient penalty of 0 (none) leaves the key
+    of the runs made before the setting existed."""
+    resolve = registry.get_stage("gail").resolve_settings
+    plain = resolve({"steps": 40})
+    assert "gradient_penalty" not in plain["discriminator"]
+    assert resolve({"steps": 40, "discriminator": {"gradient_penalty": 0.0}}) == plain
+    penalised = resolve({"steps": 40, "discriminator": {"gradient_penalty": 10.0}})
+    assert penalised["discriminator"]["gradient_penalty"] == 10.0
+    assert resolve({"steps": 40, "discriminator": {"update_every": 8}}) != plain
+    check = registry.get_stage("gail").check_settings
+    for settings, message in (
+            ({"discriminator": {"bogus": 1}}, "stages.gail.discriminator: unknown key 'bogus'"),
+            ({"discriminator": {"gradient_penalty": -1}}, "gradient_penalty must be"),
+            ({"discriminator": {"dataset": "x.npz"}}, "set by the study"),
+            ({"discriminator": 3}, "must be a table")):
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            check(settings)
+
+
 def test_the_warmup_cruise_is_in_an_experts_key_only_where_it_changes_the_run():
     """Left out, or beside a random warm-up, the cruise speed changes nothing, and the key is
     the one the runs of the committed reports have; a greedy warm-up's cruise is another run."""
