@@ -470,6 +470,8 @@ CASES: list[tuple[list[str], str] | tuple[list[str], str, Damage]] = [
     ([*GAIL, "--out", "{EXPERT}"], "holds a train-expert run, not a train-gail run"),
     ([*GAIL, "--out", "{GAIL}"], "holds a run already"),
     ([*GAIL, "--seed=-1", "--out", "{TMP}/o"], "--seed must be"),
+    ([*GAIL, "--gradient-penalty=-1", "--out", "{TMP}/o"],
+     "--gradient-penalty must be a number in [0, 1000], got '-1'"),
     ([*GAIL, "--hidden", "0", "--out", "{TMP}/o"], HIDDEN),
     (["train-gail", "--resume", "--out", "{TMP}/none"], "no GAIL run to resume"),
     (["train-gail", "--resume", "--out", "{EXPERT}"], "holds a train-expert run"),
