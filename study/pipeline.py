@@ -208,7 +208,8 @@ def _study_data(source: str | Path, seen: tuple[str, ...] = ()) -> tuple[dict[st
     """A study file's table with its ``base`` preset's laid under it, and whether it had one:
     a study that differs from a preset in its scenarios alone says only that, and keeps the
     preset's learner settings when they change. Tables merge key by key; the base's ``name``
-    is not inherited (two studies must not share a runs folder)."""
+    is not inherited (two studies must not share a runs folder), nor its dataset stage's
+    ``mixture`` by a file that names ``mixtures`` (a ladder replaces it)."""
     label = str(source)
     if label in STUDY_PRESETS:
         data = tomllib.loads(_preset_text(label))
@@ -224,6 +225,8 @@ def _study_data(source: str | Path, seen: tuple[str, ...] = ()) -> tuple[dict[st
         raise ConfigError(f"{label}: base = {base!r} leads back to itself")
     inherited, _ = _study_data(base, (*seen, label))
     inherited.pop("name", None)
+    if data.get("mixtures"):  # a ladder's mixtures replace the base's one dataset mixture
+        inherited.get("stages", {}).get(DATASET_STAGE, {}).pop("mixture", None)
     return deep_merge(inherited, data), True
 
 

@@ -718,8 +718,19 @@ def _training_reward_note(config: dict[str, Any]) -> str:
     gail = (" GAIL's generators learn from their discriminators." if "GAIL" in methods
             else "")
     return (f"Training reward: the MAISAC expert trained with, and its dataset{learners} "
-            f"records, {reward}.{gail} Replay buffers before learning starts: "
-            f"{'; '.join(warmups)}.")
+            f"records, {reward}.{_dataset_note(config)}{gail} Replay buffers before learning "
+            f"starts: {'; '.join(warmups)}.")
+
+
+def _dataset_note(config: dict[str, Any]) -> str:
+    """Which episodes the one dataset holds, where it is not the default mixture (a ladder's
+    mixtures have a section of their own)."""
+    from rl.dataset import MIXTURE_NOTES
+
+    mixture = config.get("stages", {}).get("dataset", {}).get("mixture", "expert")
+    if config.get("mixtures") or mixture == "expert":
+        return ""
+    return f" The dataset is the `{mixture}` mixture: {MIXTURE_NOTES[mixture]}."
 
 
 def write_report(manifest_path: Path, out_dir: Path) -> Path:

@@ -36,6 +36,7 @@ MEDIUM_BISECTIONS = 7  # ε to 1/128: a step in ε moves the return by about a p
 MEDIUM_REPLAY_LEVELS = 5  # ε = 1, …, ε_medium: the stages of the improving agent
 MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "expert": (("expert", 1.0),),
+    "expert-deterministic": (("deterministic", 1.0),),
     "noisy": (("noisy", 1.0),),
     "medium": (("medium", 1.0),),
     "random": (("random", 1.0),),
@@ -44,6 +45,17 @@ MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "medium-expert": (("medium", 0.5), ("expert", 0.5)),
 }
 MEDIUM_SOURCES = ("medium", "medium-replay")
+MIXTURE_NOTES = {  # for people: what each mixture's episodes are
+    "expert": "the trained expert's sampled actions, as SAC explores",
+    "expert-deterministic": "the trained expert's deterministic actions, the ones it is "
+                            "evaluated with",
+    "noisy": f"the deterministic expert plus Gaussian action noise σ = {NOISE_STD}",
+    "medium": "the expert weakened by ε-random actions to a calibrated normalised return",
+    "random": "uniform random actions",
+    "replay": "the expert's own replay buffer, its most recent complete episodes",
+    "medium-replay": "ε falling from 1 to the medium policy's, an agent improving up to medium",
+    "medium-expert": "half medium, half expert",
+}
 
 
 def uses_medium(mixture: str) -> bool:
@@ -255,6 +267,8 @@ def _source_policy(source: str, models: list, seed: int):
 
     if source == "expert":
         return ExpertPolicy(models, deterministic=False), {}
+    if source == "deterministic":  # the actions the expert is evaluated with
+        return ExpertPolicy(models, deterministic=True), {}
     if source == "noisy":
         return ExpertPolicy(models, deterministic=True, noise_std=NOISE_STD, seed=seed), {
             "noise_std": NOISE_STD}

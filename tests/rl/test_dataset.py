@@ -121,7 +121,7 @@ def test_corrupted_or_truncated_files_are_refused_naming_the_file(expert_dataset
 
 
 @pytest.mark.parametrize("mixture", ["noisy", "medium", "random", "replay", "medium-replay",
-                                     "medium-expert"])
+                                     "medium-expert", "expert-deterministic"])
 def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
     dataset = collect(expert_run, episodes=4, mixture=mixture, seed=0)
     loaded = load_dataset(save_dataset(dataset, tmp_path / f"{mixture}.npz"))
@@ -141,6 +141,21 @@ def test_every_mixture_collects_valid_episodes(expert_run, mixture, tmp_path):
         part = loaded.metadata["parts"][0]
         assert part["epsilons"][0] == 1.0 and part["epsilons"] == sorted(part["epsilons"],
                                                                          reverse=True)
+
+
+def test_the_deterministic_expert_data_are_the_actions_it_is_evaluated_with(expert_run):
+    """``expert-deterministic`` records tanh(μ(s)), the action of the expert's evaluation, at
+    every recorded step; ``expert`` records SAC's samples around it."""
+    from rl.expert import ExpertPolicy, load_models
+
+    policy = ExpertPolicy(load_models(expert_run / "expert"))
+    for mixture, exact in (("expert-deterministic", True), ("expert", False)):
+        data = collect(expert_run, episodes=2, mixture=mixture, seed=0)
+        lengths = data.arrays["lengths"]
+        valid = np.arange(data.arrays["actions"].shape[1])[None, :] < lengths[:, None]
+        observations = data.arrays["observations"][:, :-1][valid]  # [steps, N, D]
+        recorded = data.arrays["actions"][valid]
+        assert np.allclose(policy.act(observations), recorded, atol=1e-6) == exact
 
 
 def test_the_medium_rungs_are_reproducible_and_medium_replay_rolls_out_every_level(

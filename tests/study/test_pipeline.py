@@ -104,6 +104,20 @@ def test_a_base_lays_the_preset_under_the_file_table_by_table(tmp_path):
     assert mine.stages["expert"] == quick.stages["expert"] and mine.reward == quick.reward
 
 
+def test_a_ladder_replaces_its_bases_one_dataset_mixture(tmp_path):
+    """quick names one mixture; a study on it with ``mixtures`` runs those instead (naming
+    both in one file stays an error)."""
+    assert load_study("quick").stages["dataset"]["mixture"] == "expert-deterministic"
+    path = tmp_path / "rungs.toml"
+    path.write_text('base = "quick"\nname = "rungs"\nmixtures = ["random", "expert"]\n')
+    rungs = load_study(path)
+    assert rungs.mixtures == ("random", "expert") and "mixture" not in rungs.stages["dataset"]
+    assert rungs.stages["dataset"]["episodes"] == load_study("quick").stages["dataset"]["episodes"]
+    path.write_text('name = "both"\nmixtures = ["random"]\n[stages.dataset]\nmixture = "noisy"\n')
+    with pytest.raises(ConfigError, match="mixtures both set"):
+        load_study(path)
+
+
 def test_a_based_study_may_take_its_name_from_the_command_line(tmp_path):
     path = tmp_path / "mine.toml"
     path.write_text('base = "quick"\nseeds = [4]\n')
@@ -570,6 +584,11 @@ def test_report_names_the_training_reward_and_the_warm_start():
     assert "(which MAICQL, BC and IQL learn from)" in designed
     ladder = _training_reward_note({"reward": "seed", "methods": ["MAICQL", "IQL", "MAISAC"]})
     assert "(which MAICQL and IQL learn from)" in ladder and "GAIL" not in ladder
+    assert "mixture" not in default  # the default dataset: nothing to say
+    deterministic = _training_reward_note(
+        {"reward": "seed", "stages": {"dataset": {"mixture": "expert-deterministic"}}})
+    assert "The dataset is the `expert-deterministic` mixture: the trained expert's " \
+        "deterministic actions" in deterministic
 
 
 def test_report_reads_files_only_and_refuses_unfinished_runs(finished, tmp_path):
