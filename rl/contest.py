@@ -40,11 +40,11 @@ DATASET_MAX_WORLDS = 256  # worlds a dataset's rollouts step at once
 RESULT_VERSION = {"expert": 1, "dataset": 1, "maicql": 1, "bc": 1, "iql": 1, "gail": 1}
 
 # The ETA's and the scheduler's prior cost of one work unit (seconds) until a study has
-# measured the stage's own rate: the quick preset's jobs on a 2-core AMD EPYC (issue 24), per
-# joint transition (expert, GAIL), per episode (dataset), per gradient step (the offline
-# learners). docs/design.md, "The ETA".
-PRIOR_S_PER_UNIT = {"expert": 0.0057, "dataset": 0.3, "maicql": 0.077, "bc": 0.003,
-                    "iql": 0.01, "gail": 0.009}
+# measured the stage's own rate: the quick preset's jobs in its committed report (a 2-core AMD
+# EPYC, two jobs at a time), per joint transition (expert, GAIL), per episode (dataset), per
+# gradient step (the offline learners). docs/design.md, "The ETA".
+PRIOR_S_PER_UNIT = {"expert": 0.0026, "dataset": 0.015, "maicql": 0.020, "bc": 0.002,
+                    "iql": 0.0068, "gail": 0.0044}
 
 
 def _check_device(stage: str, device: str) -> None:

@@ -67,7 +67,7 @@ def _allocator(method: str) -> Allocator:
 register_method(MethodSpec(
     "OR-Tools plan", "solver", _plan_follower,
     "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
-    prior_s_per_episode=7.0))  # the quick preset's 52-94 s for 11 episodes (issue 24)
+    prior_s_per_episode=2.7))  # the quick study's 27-33 s for 11 episodes (2-core AMD EPYC)
 register_method(MethodSpec(
     "bound", "bound", None,
     "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "

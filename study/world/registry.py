@@ -60,7 +60,7 @@ class MethodSpec:
     result_version: int = 1
     # The ETA's and the scheduler's guess of one evaluation episode's cost, in seconds, until
     # the study has measured its own (docs/design.md, "The ETA").
-    prior_s_per_episode: float = 0.5
+    prior_s_per_episode: float = 0.1  # the quick study's learners: 0.02-0.15 s an episode
 
     def check(self, config: ScenarioConfig) -> None:
         """``ValueError`` with one line if this method cannot run in ``config``."""
