@@ -715,8 +715,12 @@ def _training_reward_note(config: dict[str, Any]) -> str:
     learners = (f" (which {', '.join(offline[:-1])}{' and ' if len(offline) > 1 else ''}"
                 f"{offline[-1]} {'learns' if len(offline) == 1 else 'learn'} from)"
                 if offline else "")
-    gail = (" GAIL's generators learn from their discriminators." if "GAIL" in methods
-            else "")
+    penalty = (config.get("stages", {}).get("gail", {}).get("discriminator", {})
+               .get("gradient_penalty", 0.0))
+    penalised = (f" (each with a gradient penalty, λ = {penalty:g}: Gulrajani et al. 2017, as "
+                 "in DAC)" if penalty else "")
+    gail = (f" GAIL's generators learn from their discriminators{penalised}."
+            if "GAIL" in methods else "")
     return (f"Training reward: the MAISAC expert trained with, and its dataset{learners} "
             f"records, {reward}.{_dataset_note(config)}{gail} Replay buffers before learning "
             f"starts: {'; '.join(warmups)}.")

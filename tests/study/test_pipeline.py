@@ -585,6 +585,10 @@ def test_report_names_the_training_reward_and_the_warm_start():
     ladder = _training_reward_note({"reward": "seed", "methods": ["MAICQL", "IQL", "MAISAC"]})
     assert "(which MAICQL and IQL learn from)" in ladder and "GAIL" not in ladder
     assert "mixture" not in default  # the default dataset: nothing to say
+    assert "gradient penalty" not in default
+    penalised = _training_reward_note(
+        {"reward": "seed", "stages": {"gail": {"discriminator": {"gradient_penalty": 10.0}}}})
+    assert "learn from their discriminators (each with a gradient penalty, λ = 10" in penalised
     deterministic = _training_reward_note(
         {"reward": "seed", "stages": {"dataset": {"mixture": "expert-deterministic"}}})
     assert "The dataset is the `expert-deterministic` mixture: the trained expert's " \
