@@ -70,7 +70,10 @@ def test_presets_load_and_validate():
     ladder = load_study("ladder")
     from rl.dataset import MIXTURES
 
-    assert set(ladder.mixtures) == set(MIXTURES) and len(ladder.seeds) >= 3
+    # Every mixture but the deterministic expert's (the quick study's data, which came after
+    # the ladder's committed report; it is the `expert` rung without SAC's sampling).
+    assert set(MIXTURES) - set(ladder.mixtures) == {"expert-deterministic"}
+    assert len(ladder.seeds) >= 3
     assert {"MAICQL", "BC", "IQL"} <= set(ladder.methods)
     assert set(ladder.scenarios) == {"calm", "turbulent"}
 
@@ -78,17 +81,22 @@ def test_presets_load_and_validate():
 def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
     hard, quick = load_study("hard"), load_study("quick")
     assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
-    # Every learner setting is the quick preset's; the expert's reward and action frame, and
-    # the datasets' size, are pinned to those its committed report was made with.
+    # Every learner setting is the quick preset's, except the ones pinned to what its
+    # committed report was made with: the expert's reward, action frame and budget, the
+    # datasets, MAICQL's sampled actions, GAIL's budget and discriminator.
     assert hard.reward == "net-profit-steps-energy10"
     assert hard.overrides == {**quick.overrides, "auv.action_frame": "world"}
-    assert hard.stages["dataset"] == {**quick.stages["dataset"], "episodes": 40}
-    assert quick.stages["dataset"]["episodes"] != 40
+    pinned = {"expert": {"steps": 40000}, "dataset": {"episodes": 40, "mixture": "expert"},
+              "maicql": {"n_action_samples": 10},
+              "gail": {"steps": 40000, "discriminator": {"gradient_penalty": 0.0}}}
+    for stage, settings in pinned.items():
+        assert hard.stages[stage] == {**quick.stages[stage], **settings}, stage
+        assert all(quick.stages[stage].get(key) != value for key, value in settings.items())
+    assert ({k: v for k, v in hard.stages.items() if k not in pinned}
+            == {k: v for k, v in quick.stages.items() if k not in pinned})
     different = {"name", "scenarios", "reward", "overrides", "stages"}
     assert ({k: v for k, v in hard.model_dump().items() if k not in different}
             == {k: v for k, v in quick.model_dump().items() if k not in different})
-    assert ({k: v for k, v in hard.stages.items() if k != "dataset"}
-            == {k: v for k, v in quick.stages.items() if k != "dataset"})
 
 
 def test_a_base_lays_the_preset_under_the_file_table_by_table(tmp_path):
