@@ -206,7 +206,7 @@ class GAILTrainer(MAISACTrainer):
                  "expert_actions": self._expert["actions"][:, index],
                  "observations": torch.stack(generated_obs).float().to(self.device),
                  "actions": torch.stack(generated_act).float().to(self.device)}
-        if self.gail.gradient_penalty > 0:  # drawn only then: runs without it are unchanged
+        if self.discriminator.gradient_penalty > 0:  # drawn only then: other runs unchanged
             batch["mix"] = torch.rand((len(self.models), self.gail.batch_size, 1),
                                       generator=self._disc_batches).to(self.device)
         stats = self.discriminator.update(batch)

@@ -23,14 +23,9 @@ file when anything is off — nothing is silently dropped.
 ``export_minari`` writes one Minari dataset per agent, all or nothing: it checks the ids first
 (well formed, not taken: ``check_new_minari_ids``) and removes what it wrote if writing fails.
 
-Mixtures (``MIXTURES``, each described in ``MIXTURE_NOTES``), after D4RL: ``expert`` (the final
-expert, sampled actions), ``expert-deterministic`` (its deterministic actions), ``noisy``
-(the deterministic expert plus Gaussian action noise σ = 0.3), ``medium`` (the expert weakened
-by ε-random actions until its normalised return is about 40, ``collection``), ``random``,
-``replay`` (the expert's own replay buffer, most recent complete episodes), ``medium-replay``
-(ε falling from 1 to the medium one's, the data of an agent improving up to medium),
-``medium-expert`` (half medium, half expert). Every dataset's own normalised return is in its
-metadata (``normalised_return``).
+Mixtures (``MIXTURES``: D4RL's kinds, and ``expert-deterministic``): ``MIXTURE_NOTES`` says what
+each one's episodes are, ``collection`` how they are made. Every dataset's own normalised
+return is in its metadata (``normalised_return``).
 
 The units: ``schema`` (the layout, ``Dataset``, ``DatasetError``), ``rollouts`` (recording the
 batched core), ``replay`` (episodes cut out of SB3 replay buffers), ``collection`` (mixtures
@@ -71,38 +66,11 @@ from rl.dataset.rollouts import rollout
 from rl.dataset.schema import FORMAT, READABLE_VERSIONS, TERM_KEYS, VERSION, Dataset, DatasetError
 
 __all__ = [
-    "EXPERT_INFO_KEYS",
-    "FORMAT",
-    "MEDIUM_TARGET",
-    "MINARI_ID",
-    "MIXTURES",
-    "MIXTURE_NOTES",
-    "NOISE_STD",
-    "READABLE_VERSIONS",
-    "REQUIRED",
-    "TERM_KEYS",
-    "VERSION",
-    "Dataset",
-    "DatasetError",
-    "EpsilonRandomPolicy",
-    "bisect_epsilon",
-    "calibrate_medium",
-    "check_minari_id",
-    "check_minari_prefix",
-    "check_new_minari_ids",
-    "checksum",
-    "collect",
-    "data_normalised_return",
-    "export_minari",
-    "load_dataset",
-    "minari_ids",
-    "minari_removed_on_failure",
-    "minari_root",
-    "normalised_score",
-    "read_expert",
-    "read_metadata",
-    "replay_episodes",
-    "rollout",
-    "save_dataset",
-    "uses_medium",
+    "EXPERT_INFO_KEYS", "FORMAT", "MEDIUM_TARGET", "MINARI_ID", "MIXTURES", "MIXTURE_NOTES",
+    "NOISE_STD", "READABLE_VERSIONS", "REQUIRED", "TERM_KEYS", "VERSION", "Dataset",
+    "DatasetError", "EpsilonRandomPolicy", "bisect_epsilon", "calibrate_medium",
+    "check_minari_id", "check_minari_prefix", "check_new_minari_ids", "checksum", "collect",
+    "data_normalised_return", "export_minari", "load_dataset", "minari_ids",
+    "minari_removed_on_failure", "minari_root", "normalised_score", "read_expert",
+    "read_metadata", "replay_episodes", "rollout", "save_dataset", "uses_medium",
 ]
