@@ -96,6 +96,11 @@ class AUVConfig(StrictModel):
         "the offset / region diagonal (v1); 'squashed', the offset / (d + d_s) for a distance "
         "d, a vector of length d / (d + d_s): 0.33 at the collision distance, 0.5 at d_s, "
         "where the diagonal scale gives 0.02-0.04 (docs/model.md, 'Thrift')")
+    idle: Literal["free", "hold"] = Field(
+        "free", description="what an AUV without a target does (environment v4): 'free', its "
+        "action commands it as always (v3); 'hold', it holds station, its action ignored, as "
+        "while repairing: the paper's energy (Eq. 8) has an AUV only travel between fault nodes "
+        "and hover at them (docs/model.md, 'Idle AUVs')")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(
@@ -375,7 +380,8 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[st
 # Settings added after runs were keyed, left out of a study job's key at the value that
 # changes nothing (the behaviour before they existed), so those runs keep their keys; any
 # other value is in the key. Dotted paths into ScenarioConfig.
-KEYED_ONLY_IF_CHANGED: dict[str, object] = {"auv.others_offsets": "diagonal"}
+KEYED_ONLY_IF_CHANGED: dict[str, object] = {"auv.others_offsets": "diagonal",
+                                             "auv.idle": "free"}
 
 
 def scenario_key_dict(config: ScenarioConfig) -> dict[str, Any]:

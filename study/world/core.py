@@ -14,7 +14,8 @@ world, in order:
 
  1. action → commanded ground velocity u (``auv.action_mode``: "cartesian", u = (a0, a1)·v_max
     with ‖u‖ clipped to v_max, or "polar", speed from a0 and heading a1·π); an AUV that is
-    repairing holds station (u = 0);
+    repairing holds station (u = 0), and so does one without a target under
+    ``auv.idle = "hold"``;
  2. through-water velocity w = u − V_c(x), capped at the thrust limit; the AUV moves with the
     ground velocity V_c(x) + w and stops at the region's border;
  3. energy: P(‖mean of the through-water velocity at start, midpoint and end‖)·dt (Eqs. 6-7),
@@ -191,6 +192,8 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("target_frame", bool, lambda c: c.auv.action_frame == "target"),
     # The other AUVs' offsets: / (d + d_s) (True, v3) or / the region diagonal.
     ("squashed_others", bool, lambda c: c.auv.others_offsets == "squashed"),
+    # An AUV without a target holds station (True, v4) or is commanded by its action.
+    ("idle_hold", bool, lambda c: c.auv.idle == "hold"),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -320,7 +323,8 @@ def _commanded_velocity(a0: float, a1: float, speed_min: float, speed_max: float
 def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j: int) -> None:
     """Steps 1-3 for AUV j of world b: motion under the current, then Eqs. 5-7."""
     dt = p.dt
-    # 1. Commanded ground velocity; station-keeping while repairing.
+    # 1. Commanded ground velocity; station-keeping while repairing (and, with
+    #    ``auv.idle = "hold"``, without a target).
     ux, uy = _commanded_velocity(actions[b, j, 0], actions[b, j, 1], p.speed_min,
                                  p.speed_max, p.cartesian)
     m = s.target[b, j]
@@ -328,7 +332,7 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
         fx, fy = _towards(s, b, j, m, _node_distance(s, b, j, m))
         if fx != 0.0 or fy != 0.0:
             ux, uy = ux * fx - uy * fy, ux * fy + uy * fx
-    if s.repairing[b, j]:
+    if s.repairing[b, j] or (p.idle_hold and m < 0):
         ux = 0.0
         uy = 0.0
     # 2. Through-water velocity w = u − V_c(x0), capped by the thrust limit.

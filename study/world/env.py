@@ -70,7 +70,12 @@ v3: ``auv.others_offsets="squashed"`` added (the default, ``"diagonal"``, is v1'
 AUV's offset is divided by d + d_s (its distance plus the safety distance of Eq. 17), a vector
 of length d / (d + d_s), so the 5-10 m between a collision and the safety distance span
 0.33-0.5 of the input where the diagonal scale gives 0.018-0.035 (the learned experts flew into
-AUVs holding station to repair: docs/model.md, "Thrift").
+AUVs holding station to repair: docs/model.md, "Thrift"). v4: ``auv.idle="hold"`` added (the
+default, ``"free"``, is v3's): an AUV without a target holds station, its action ignored, as
+while repairing. The learned experts never met an idle AUV in training (nothing was left to
+repair before their budget ran out), so what they did without a target was an untrained
+guess: they drifted at 0.1-0.8 m/s and met the next failure further away than a stop would
+have left them (docs/model.md, "Idle AUVs").
 """
 
 from __future__ import annotations

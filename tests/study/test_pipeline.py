@@ -82,10 +82,11 @@ def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
     hard, quick = load_study("hard"), load_study("quick")
     assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
     # Every learner setting is the quick preset's, except the ones pinned to what its
-    # committed report was made with: the expert's reward, action frame and budget, the
-    # datasets, MAICQL's sampled actions, GAIL's budget and discriminator.
+    # committed report was made with: the expert's reward, action frame and budget, idle
+    # AUVs free (v3), the datasets, MAICQL's sampled actions, GAIL's budget and discriminator.
     assert hard.reward == "net-profit-steps-energy10"
-    assert hard.overrides == {**quick.overrides, "auv.action_frame": "world"}
+    assert quick.overrides["auv.idle"] == "hold"
+    assert hard.overrides == {**quick.overrides, "auv.action_frame": "world", "auv.idle": "free"}
     pinned = {"expert": {"steps": 40000}, "dataset": {"episodes": 40, "mixture": "expert"},
               "maicql": {"n_action_samples": 10},
               "gail": {"steps": 40000, "discriminator": {"gradient_penalty": 0.0}}}
@@ -365,18 +366,22 @@ def test_a_changed_scenario_default_changes_every_key_of_that_scenario(tmp_path)
     assert all(base[k] != changed[k] for k in base)
 
 
-def test_squashed_offsets_are_in_the_keys_and_the_unchanged_default_is_not(tmp_path):
-    """auv.others_offsets came after runs were keyed: at "diagonal" (v1's behaviour) no key
-    names it, so those runs keep their keys; "squashed" is another run of every job."""
+@pytest.mark.parametrize(("field", "unchanged", "changed"),
+                         [("others_offsets", "diagonal", "squashed"), ("idle", "free", "hold")])
+def test_later_auv_options_are_in_the_keys_and_their_unchanged_defaults_are_not(
+        tmp_path, field, unchanged, changed):
+    """auv.others_offsets (v3) and auv.idle (v4) came after runs were keyed: at their default
+    (the earlier behaviour) no key names them, so those runs keep their keys; any other value
+    is another run of every job."""
     plain = build_jobs(tiny_study(), tmp_path)
     named = build_jobs(tiny_study(overrides={"max_steps": 30,
-                                             "auv.others_offsets": "diagonal"}), tmp_path)
-    squashed = build_jobs(tiny_study(overrides={"max_steps": 30,
-                                                "auv.others_offsets": "squashed"}), tmp_path)
+                                             f"auv.{field}": unchanged}), tmp_path)
+    other = build_jobs(tiny_study(overrides={"max_steps": 30, f"auv.{field}": changed}),
+                       tmp_path)
     assert [j.key for j in named] == [j.key for j in plain]
-    assert all("others_offsets" not in j.spec["scenario"]["auv"] for j in plain)
-    assert all(a.key != b.key for a, b in zip(plain, squashed, strict=True))
-    assert squashed[0].spec["scenario"]["auv"]["others_offsets"] == "squashed"
+    assert all(field not in j.spec["scenario"]["auv"] for j in plain)
+    assert all(a.key != b.key for a, b in zip(plain, other, strict=True))
+    assert other[0].spec["scenario"]["auv"][field] == changed
 
 
 def test_only_the_first_seed_records(tmp_path):

@@ -248,6 +248,47 @@ def test_squashed_offsets_give_the_other_auvs_at_the_safety_scale():
                                rtol=1e-5)
 
 
+def test_idle_hold_keeps_an_auv_without_a_target_on_station_and_nothing_else_changes():
+    """auv.idle = "hold" (v4): the AUV with no target stays put, against the current too (and
+    pays for it as navigation energy); the one with a target moves exactly as under "free"."""
+    n_nodes = still_water().n_nodes
+    nodes = [(60.0, 100.0)] + [(20.0 + 5 * i, 20.0) for i in range(n_nodes - 1)]
+    positions = [(100.0, 100.0), (150.0, 150.0)]
+    cores = {}
+    for idle in ("free", "hold"):
+        config = load_scenario("turbulent", nodes__failure_rate_per_s=0.0, auv__idle=idle)
+        core = placed_core(config, positions, nodes, [True] + [False] * (n_nodes - 1))
+        core.refresh()
+        assert core.target[0].tolist() == [0, -1]
+        full_speed_east = np.array([[action_for(config, 2.0, 0.0)] * 2])
+        core.step(full_speed_east)
+        cores[idle] = core
+    free, hold = cores["free"], cores["hold"]
+    np.testing.assert_array_equal(hold.position[0, 1], positions[1])
+    assert hold.energy[0, 1] > 0 and hold.energy_hover[0, 1] == 0  # station-keeping, booked as nav
+    assert np.linalg.norm(free.position[0, 1] - positions[1]) > 1.0  # free: it flew off
+    np.testing.assert_array_equal(hold.position[0, 0], free.position[0, 0])
+    assert hold.energy[0, 0] == free.energy[0, 0]
+
+
+def test_greedy_controller_flies_the_same_episodes_whatever_idle_auvs_do():
+    # The controller stops without a target, which is what "hold" imposes: identical to the bit.
+    runs = {}
+    for idle in ("free", "hold"):
+        config = load_scenario("turbulent", auv__idle=idle)
+        core = NodeRepairCore(config, 3)
+        observations = core.reset([1, 2, 3])
+        controller = GreedyController(config)
+        idle_steps = 0
+        for _ in range(400):
+            observations = core.step(controller.act(observations)).observations
+            idle_steps += int((core.target < 0).sum())
+        runs[idle] = core
+        assert idle_steps > 0  # some AUVs were idle on the way
+    np.testing.assert_array_equal(runs["free"].position, runs["hold"].position)
+    np.testing.assert_array_equal(runs["free"].energy, runs["hold"].energy)
+
+
 def test_the_largest_fleet_runs_and_a_batch_of_it_equals_separate_worlds():
     """N = MAX_AUVS (16) with 300 nodes: observations of 19 + 2·15 entries, all in the
     agents' space, and a batch of 70 worlds (the two-core kernels) equal to separate ones."""
