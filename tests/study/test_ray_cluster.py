@@ -32,10 +32,13 @@ pytestmark = [pytest.mark.slow,
                                  reason="finds a process's children in /proc")]
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+def _free_ports(count: int) -> list[int]:
+    """``count`` distinct free ports: the probes stay bound until all are chosen."""
+    with contextlib.ExitStack() as stack:
+        probes = [stack.enter_context(socket.socket()) for _ in range(count)]
+        for probe in probes:
+            probe.bind(("127.0.0.1", 0))
+        return [probe.getsockname()[1] for probe in probes]
 
 
 def _study(runs: Path, *executor: str, env: dict[str, str]) -> bytes:
@@ -51,13 +54,17 @@ def _study(runs: Path, *executor: str, env: dict[str, str]) -> bytes:
 def _cluster(env: dict[str, str]):
     """A head and a second raylet on 127.0.0.1, one CPU each; yields the address. Stopped
     by their process groups (``ray stop`` would stop every Ray instance of the machine)."""
-    port = _free_port()
+    # Every fixed port chosen here, none left at Ray's defaults: a random port for the head
+    # once came out as 52365, the dashboard agent's default, and Ray refused to start.
+    port, client, head_agent, raylet_agent = _free_ports(4)
     # A short folder: Ray's socket paths must fit in 107 characters.
     temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
     common = ["--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats"]
     starts = [[str(RAY), "start", "--head", f"--port={port}", "--include-dashboard=false",
-               f"--ray-client-server-port={_free_port()}", f"--temp-dir={temp}", *common],
-              [str(RAY), "start", f"--address=127.0.0.1:{port}", *common]]
+               f"--ray-client-server-port={client}", f"--temp-dir={temp}",
+               f"--dashboard-agent-listen-port={head_agent}", *common],
+              [str(RAY), "start", f"--address=127.0.0.1:{port}",
+               f"--dashboard-agent-listen-port={raylet_agent}", *common]]
     groups: list[int] = []
     try:
         for start in starts:
