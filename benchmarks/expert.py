@@ -81,7 +81,7 @@ def bench_collection(quick: bool) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         trainer = _maisac(tmp, learning_starts=0)
         policy = ExpertPolicy(trainer.models, deterministic=False)
-        seeds = episode_seeds(0, worlds)
+        seeds = episode_seeds(0, worlds, "train")
         rollout(config, policy, seeds[:2])  # warm-up
         start = time.perf_counter()
         data = rollout(config, policy, seeds)

@@ -48,7 +48,7 @@ def _dataset() -> dict[str, np.ndarray]:
     from rl.dataset import rollout
 
     config = load_scenario("turbulent", max_steps=250)
-    data = rollout(config, GreedyController(config), episode_seeds(0, 20))
+    data = rollout(config, GreedyController(config), episode_seeds(0, 20, "train"))
     valid = np.arange(data["actions"].shape[1])[None, :] < data["lengths"][:, None]
     return {"observations": data["observations"][:, :-1, 0][valid],
             "next_observations": data["observations"][:, 1:, 0][valid],

@@ -37,7 +37,8 @@ DATASET_MAX_WORLDS = 256  # worlds a dataset's rollouts step at once
 # Bump a stage's number when a code change alters what it produces for the same settings: its
 # jobs and everything downstream of them get new keys and run again (docs/design.md, "Job
 # keys"). A change of a config default needs no bump: the key holds the resolved settings.
-RESULT_VERSION = {"expert": 1, "dataset": 1, "maicql": 1, "bc": 1, "iql": 1, "gail": 1}
+# 2 everywhere: the evaluation protocol (training, validation and test episodes apart).
+RESULT_VERSION = {"expert": 2, "dataset": 2, "maicql": 2, "bc": 2, "iql": 2, "gail": 2}
 
 # The ETA's and the scheduler's prior cost of one work unit (seconds) until a study has
 # measured the stage's own rate: the quick preset's jobs in its committed report (a 2-core AMD

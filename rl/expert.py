@@ -15,7 +15,6 @@ import numpy as np
 
 from rl import sb3_adapter
 from rl.config import ExpertConfig
-from study.world import seeding
 from study.world.config import ScenarioConfig
 from study.world.evaluate import evaluate, mean_metrics
 from study.world.io import atomic_folder, write_text_atomic
@@ -90,8 +89,7 @@ def export_expert(out_dir: Path, models: list, config: ExpertConfig, scenario: S
     expert_dir = out_dir / "expert"
     with atomic_folder(expert_dir) as tmp:
         paths = save_models(models, tmp)
-        seeds = episode_seeds(config.seed + seeding.EXPERT_EVALUATION_OFFSET,
-                              config.eval_episodes)
+        seeds = episode_seeds(config.seed, config.eval_episodes, "validation")
         episodes = evaluate(scenario, ExpertPolicy(models), seeds)
         evaluation = {"episode_seeds": seeds, "episodes": episodes,
                       "mean": mean_metrics(episodes)}

@@ -141,7 +141,7 @@ class MAISACTrainer:
         model.set_logger(sb3_adapter.tensorboard_logger(folder, purge_after=resumed_at))
 
     def _episode_seeds(self, count: int) -> list[int]:
-        return [int(s) for s in self.seed_stream.integers(0, 2**31 - 1, size=count)]
+        return seeding.training_episodes(self.seed_stream, count)
 
     # ---------------------------------------------------------------------------- training
 

@@ -234,8 +234,7 @@ class NodeRepairEvaluator:
         from study.world.seeding import episode_seeds
 
         means = mean_metrics(evaluate(self.scenario, LearnerPolicy(learner),
-                                      episode_seeds(self.seed + seeding.OFFLINE_EVALUATION_OFFSET,
-                                                    episodes)))
+                                      episode_seeds(self.seed, episodes, "validation")))
         return {"return": means.pop("cumulative_reward"), **means}
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from study.world.config import ConfigError, load_scenario, parse_override, scenario_to_toml
 from study.world.interrupts import INTERRUPTED, interrupted_line, interruptible
 from study.world.io import FolderInUse, os_error_line
+from study.world.seeding import EPISODE_SETS
 
 
 def _split(text: str | None) -> tuple[str, ...] | None:
@@ -73,7 +74,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                           f"{args.episodes}")
     if not 0 <= args.seed < 2**31:
         raise ConfigError(f"--seed must be an integer in 0..2^31-1, got {args.seed}")
-    seeds = episode_seeds(args.seed, args.episodes)
+    seeds = episode_seeds(args.seed, args.episodes, args.episode_set)
     if method.run_episodes is not None:
         episodes = method.run_episodes(config, args.seed, seeds)
     else:
@@ -83,13 +84,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ConfigError(str(err)) from None
         episodes = evaluate(config, policy, seeds)
     means = mean_metrics(episodes)
-    print(f"{method.name} on {config.name}, {len(episodes)} episodes (seed {args.seed}):")
+    print(f"{method.name} on {config.name}, {len(episodes)} {args.episode_set} episodes "
+          f"(seed {args.seed}):")
     for name, value in means.items():
         print(f"  {name:18s} {value:12.4f}")
     if args.out is not None:
         out = Path(args.out)
         result = {"method": method.name, "scenario": config.name, "seed": args.seed,
-                  "mean": means, "episodes": episodes}
+                  "episode_set": args.episode_set, "mean": means, "episodes": episodes}
         write_text_atomic(out / "metrics.json", json.dumps(result, indent=2))
         write_text_atomic(out / "scenario.toml", scenario_to_toml(config))
         print(f"wrote {out / 'metrics.json'}")
@@ -184,6 +186,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method", default="greedy controller", help="a registered method")
     run.add_argument("--episodes", type=int, default=5)
     run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--episode-set", choices=EPISODE_SETS, default="validation",
+                     help="which episodes: validation (the default: choose settings on these), "
+                     "test (the reports' episodes: use them for nothing but a final figure) "
+                     "or train")
     run.add_argument("--out", default=None, help="folder for metrics.json and scenario.toml")
     run.set_defaults(handler=_cmd_run)
 

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
@@ -69,7 +69,8 @@ EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 # Bump when a code change alters what an evaluation job writes for the same inputs (the
 # protocol in evaluate_method and study.world.evaluate); a method's own code has its
 # MethodSpec.result_version, a stage's its StageSpec.result_version (docs/design.md, "Job keys").
-EVALUATION_RESULT_VERSION = 1
+# 2: the evaluation protocol (train / validation / test episodes, study.world.seeding).
+EVALUATION_RESULT_VERSION = 2
 
 
 MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
@@ -96,6 +97,9 @@ class StudyConfig(StrictModel):
     seeds: tuple[Annotated[int, Field(ge=0, le=2**31 - 1)], ...] = Field((0, 1, 2),
                                                                           min_length=1)
     episodes: int = Field(10, ge=1, le=MAX_EPISODES, description="evaluation episodes per seed")
+    episode_set: Literal["test", "validation"] = Field(
+        "test", description="the episodes every method is evaluated on: 'test' (a report's "
+        "numbers) or 'validation' (a study that compares settings, for the experiment log)")
     recorded_episodes: int = Field(
         1, ge=0, le=100, description="episodes of the first seed traced and recorded to Rerun "
         "per method × scenario")
@@ -261,6 +265,7 @@ class EvaluationContext:
     seed: int
     episodes: int
     recorded: int  # episodes to trace and record (only for the study's first seed)
+    episode_set: str  # "test" or "validation" (study.world.seeding)
     inputs: dict[str, Path]
     out_dir: Path
 
@@ -288,8 +293,9 @@ class Job:
     @property
     def cost_group(self) -> str:
         """The jobs whose work units cost alike: a stage's, or one method's evaluations."""
-        return f"evaluate {self.context.method}" if isinstance(
-            self.context, EvaluationContext) else self.stage
+        if isinstance(self.context, EvaluationContext):  # a method's cost differs by scenario
+            return f"evaluate {self.context.method} / {self.spec['scenario_source']}"
+        return self.stage
 
 
 def _digest(spec: dict[str, Any]) -> str:
@@ -369,13 +375,14 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                             "version": [EVALUATION_RESULT_VERSION, method_spec.result_version],
                             "scenario_source": scenario_name, "seed": seed,
                             "episodes": config.episodes, "recorded": recorded,
+                            "episode_set": config.episode_set,
                             "inputs": {n: j.key for n, j in needs.items()}}
                     if mixture is not None:
                         spec["mixture"] = mixture
                     where = _where(scenario_name, mixture)
                     key = f"{slug(method)}-{slug(where)}-seed{seed}-{_digest(spec)}"
                     context = EvaluationContext(method, scenario, seed, config.episodes,
-                                                recorded,
+                                                recorded, config.episode_set,
                                                 {n: j.out_dir for n, j in needs.items()},
                                                 study_dir / "evaluate" / key)
                     jobs.append(Job(key, "evaluate",
@@ -412,7 +419,7 @@ def evaluate_method(context: EvaluationContext) -> None:
     from study.world.seeding import episode_seeds
 
     spec = get_method(context.method)
-    seeds = episode_seeds(context.seed, context.episodes)
+    seeds = episode_seeds(context.seed, context.episodes, context.episode_set)
     if spec.run_episodes is not None:
         episodes = spec.run_episodes(context.scenario, context.seed, seeds)
     else:

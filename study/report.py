@@ -14,14 +14,11 @@ paper's ordering holds (docs/design.md, "Statistics").
 
 from __future__ import annotations
 
-import base64
 import csv
-import html
 import itertools
 import json
 import math
 import platform
-import re
 import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,6 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from study.document import Block, Bullets, Heading, Image, Paragraph, Table, to_html, to_markdown
 from study.machine import git_commit
 from study.results import (
     EPISODE_FRAME_COLUMNS,
@@ -73,96 +71,6 @@ PACKAGES = ("numpy", "numba", "scipy", "torch", "stable-baselines3", "gymnasium"
 
 ONLINE_LEARNERS = {"MAISAC": "expert", "GAIL": "gail"}  # method → stage with its curve
 OFFLINE_LEARNERS = {"MAICQL": "maicql", "BC": "bc", "IQL": "iql"}
-
-
-# ------------------------------------------------------------------ document blocks
-
-
-@dataclass(frozen=True)
-class Heading:
-    level: int
-    text: str
-
-
-@dataclass(frozen=True)
-class Paragraph:
-    text: str
-
-
-@dataclass(frozen=True)
-class Table:
-    header: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...]
-
-
-@dataclass(frozen=True)
-class Image:
-    path: str  # relative to the report folder
-    caption: str
-
-
-@dataclass(frozen=True)
-class Bullets:
-    items: tuple[str, ...]
-
-
-Block = Heading | Paragraph | Table | Image | Bullets
-
-
-def to_markdown(blocks: list[Block]) -> str:
-    lines: list[str] = []
-    for block in blocks:
-        if isinstance(block, Heading):
-            lines += ["#" * block.level + " " + block.text, ""]
-        elif isinstance(block, Paragraph):
-            lines += [block.text, ""]
-        elif isinstance(block, Table):
-            lines.append("| " + " | ".join(block.header) + " |")
-            lines.append("|" + "---|" * len(block.header))
-            lines += ["| " + " | ".join(row) + " |" for row in block.rows]
-            lines.append("")
-        elif isinstance(block, Image):
-            lines += [f"![{block.caption}]({block.path})", "", f"*{block.caption}*", ""]
-        else:
-            lines += [f"- {item}" for item in block.items] + [""]
-    return "\n".join(lines)
-
-
-def _inline_html(text: str) -> str:
-    """Escape, then render the two inline marks the report uses: `code` and **bold**."""
-    out = html.escape(text)
-    out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
-    return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
-
-
-def to_html(blocks: list[Block], title: str, folder: Path) -> str:
-    """One self-contained page: images are embedded as data URIs."""
-    body: list[str] = []
-    for block in blocks:
-        if isinstance(block, Heading):
-            body.append(f"<h{block.level}>{_inline_html(block.text)}</h{block.level}>")
-        elif isinstance(block, Paragraph):
-            body.append(f"<p>{_inline_html(block.text)}</p>")
-        elif isinstance(block, Table):
-            head = "".join(f"<th>{_inline_html(h)}</th>" for h in block.header)
-            rows = "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in row)
-                           + "</tr>" for row in block.rows)
-            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
-        elif isinstance(block, Image):
-            data = base64.b64encode((folder / block.path).read_bytes()).decode("ascii")
-            body.append(f'<figure><img alt="{html.escape(block.caption)}" '
-                        f'src="data:image/png;base64,{data}"><figcaption>'
-                        f"{_inline_html(block.caption)}</figcaption></figure>")
-        else:
-            items = "".join(f"<li>{_inline_html(item)}</li>" for item in block.items)
-            body.append(f"<ul>{items}</ul>")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-             "padding:3px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
-             "img{max-width:100%}code{background:#f3f3f3;padding:0 3px}"
-             "figcaption{font-style:italic;color:#444}")
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-            f"</title><style>{style}</style></head><body>{''.join(body)}</body></html>\n")
 
 
 # ------------------------------------------------------------------ reading the runs
@@ -288,11 +196,16 @@ def _methods_in_order(runs: StudyRuns) -> list[str]:
 
 
 def _table_i(runs: StudyRuns, table, scenario: str) -> Table:
+    """The IQMs of every metric, then the plain means the IQM trims (study.report_protocol)."""
+    from study.report_protocol import MEAN_TITLES, mean_cells
+
     rows = []
     for method in _methods_in_order(runs):
         if (method, scenario, METRIC_NAMES[0]) in table:
-            rows.append((method, *(_cell(table[(method, scenario, m)]) for m in METRIC_NAMES)))
-    return Table(("Method", *(COLUMN_TITLES[m] for m in METRIC_NAMES)), tuple(rows))
+            rows.append((method, *(_cell(table[(method, scenario, m)]) for m in METRIC_NAMES),
+                         *mean_cells(runs.table_episodes, method, scenario)))
+    return Table(("Method", *(f"{COLUMN_TITLES[m]}, IQM" for m in METRIC_NAMES), *MEAN_TITLES),
+                 tuple(rows))
 
 
 def _gap_table(runs: StudyRuns, table, scenarios: list[str]) -> Table | None:
@@ -342,7 +255,8 @@ def ranking_note(table, methods: list[str], scenario: str) -> str:
 
 
 LEARNERS = (*ONLINE_LEARNERS, *OFFLINE_LEARNERS)  # the trained methods: the matrix's rows
-SCRIPTED_REFERENCES = ("greedy controller", REFERENCE_METHOD)  # columns only, for reference
+# columns only, for reference
+SCRIPTED_REFERENCES = ("greedy controller", "greedy controller (tuned)", REFERENCE_METHOD)
 PAPER_ORDER = ("MAICQL", "MAISAC", "BC", "GAIL")  # Table I's repair rates, best first
 ORDER_METRICS = {"net_profit": "net profit (the study's main metric)",
                  "repair_rate": "repair rate (Table I's column)"}
@@ -476,7 +390,6 @@ def _improvement_section(runs: StudyRuns, scenarios: list[str], figures: Path) -
 # ------------------------------------------------------------------ paired with the controller
 
 
-PAIRED_REFERENCE = "greedy controller"  # scripted, so it flies every method's episodes too
 PAIR_KEYS = ["seed", "episode_seed"]
 
 
@@ -548,20 +461,25 @@ def paired_verdict(scenario: str, pairs: Sequence[Paired]) -> str:
 
 
 def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
+    from study.report_protocol import controller_reference
+
+    # scripted, so it flies every method's episodes too; the tuned controller where there is one
+    reference = controller_reference(runs.config["methods"])
     episodes = runs.table_episodes
-    methods = [m for m in _methods_in_order(runs) if m in (*LEARNERS, REFERENCE_METHOD)]
+    methods = [m for m in _methods_in_order(runs)
+               if m in (*LEARNERS, *SCRIPTED_REFERENCES) and m != reference]
     found = [paired(m, s, d) for m in methods for s in scenarios
-             if (d := paired_differences(episodes, m, PAIRED_REFERENCE, s)) is not None]
+             if (d := paired_differences(episodes, m, reference, s)) is not None]
     if not found:
         return []
     rows = tuple(paired_row(pair) for pair in found)
     verdicts = tuple(paired_verdict(s, [p for p in found if p.scenario == s])
                      for s in scenarios if any(p.scenario == s for p in found))
     return [
-        Heading(2, f"Against the {PAIRED_REFERENCE}, episode for episode"),
+        Heading(2, f"Against the {reference}, episode for episode"),
         Paragraph(
             f"Every method flies the same episodes (the same episode seeds), and so does the "
-            f"scripted {PAIRED_REFERENCE}, so each episode's net profit (Eq. 10) can be "
+            f"scripted {reference}, so each episode's net profit (Eq. 10) can be "
             "compared with the controller's on that very episode: the episode's own "
             "difficulty, which moves every method's score together and makes most of the "
             "seed-to-seed spread of Table I, cancels. Δ is the mean of those differences over "
@@ -571,7 +489,7 @@ def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
             "**bold**: the interval excludes 0. Per seed: that seed's mean difference."),
         Table(("Method", "Scenario", "Δ net profit [95%]", "Δ per seed", "seeds ahead",
                "episodes ahead"), rows),
-        Paragraph(f"Against the {PAIRED_REFERENCE} (ahead or behind: the interval excludes "
+        Paragraph(f"Against the {reference} (ahead or behind: the interval excludes "
                   "0; level: it does not; in brackets, the seeds whose mean is ahead):"),
         Bullets(verdicts),
     ]
@@ -582,7 +500,7 @@ def _learning_curves(runs: StudyRuns, scenario: str, figures: Path, table) -> li
 
     # The scripted controller's and the plan's evaluation returns (IQM), as reference lines.
     references = {method: table[(method, scenario, "cumulative_reward")][0]
-                  for method in ("greedy controller", REFERENCE_METHOD)
+                  for method in SCRIPTED_REFERENCES
                   if (method, scenario, "cumulative_reward") in table}
     blocks: list[Block] = []
     for title, learners, x_key, y_key, what in (
@@ -740,6 +658,16 @@ def _dataset_note(config: dict[str, Any]) -> str:
 def write_report(manifest_path: Path, out_dir: Path) -> Path:
     """Write the study's report folder from its manifest; returns ``out_dir``."""
     from study.figures import metric_bars_figure
+    from study.report_protocol import (
+        FINDINGS_FILE,
+        episode_set,
+        episodes_paragraph,
+        findings,
+        findings_section,
+        findings_text,
+        power_section,
+        tuned_baseline_section,
+    )
 
     runs = read_runs(manifest_path)
     out_dir = Path(out_dir)
@@ -766,8 +694,9 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Heading(1, f"Study `{config['name']}`"),
         Paragraph(
             f"{len(config['methods'])} methods × {len(scenarios)} scenarios × {len(seeds)} "
-            f"seeds ({', '.join(map(str, seeds))}), {config['episodes']} evaluation episodes "
-            "per seed, the same episode seeds for every method. Each cell is the interquartile "
+            f"seeds ({', '.join(map(str, seeds))}), {config['episodes']} "
+            f"{episode_set(config)} episodes per seed, the same episode seeds for every "
+            "method. Each cell is the interquartile "
             "mean (IQM) over all evaluation episodes of all seeds, with a 95% bootstrap "
             "interval that resamples seeds, then episodes within each seed (`study/stats.py`). "
             "Conventions (docs/model.md): repair rate is the team's Σ_j μ_j (Eq. 9); energy "
@@ -777,8 +706,19 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             "simulator, the optimisation reference; \"bound\" is the LP-relaxation upper bound "
             "on the planning model's net profit at reset (straight legs, no failures, no "
             "collisions), so it bounds the plan, not the simulator (docs/model.md)."),
+        episodes_paragraph(config),
         Paragraph(_training_reward_note(config)),
+    ]
+    learners = [m for m in _methods_in_order(runs) if m in LEARNERS]
+    found = findings(runs, scenarios, table, learners)
+    write_text_atomic(out_dir / FINDINGS_FILE, findings_text(config["name"], found))
+    blocks += findings_section(found)
+    blocks += [
         Heading(2, "Table I: every method, both scenarios"),
+        Paragraph("Each metric's IQM [95%], then the plain means of net profit and collisions "
+                  "[95%], which the IQM's trimming would hide (a rare collision or missed "
+                  "repair falls in the trimmed quarter), and the share of episodes with at "
+                  "least one collision."),
     ]
     for scenario in scenarios:
         blocks += [Heading(3, f"Scenario `{scenario}`"), _table_i(runs, table, scenario)]
@@ -794,8 +734,10 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Heading(3, "The two objectives' rankings (IQM)"),
         Bullets(tuple(ranking_note(table, _methods_in_order(runs), s) for s in scenarios)),
     ]
+    blocks += tuned_baseline_section(runs, scenarios, table)
     blocks += _improvement_section(runs, scenarios, figures)
     blocks += _paired_section(runs, scenarios)
+    blocks += power_section(runs, scenarios, learners)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
         blocks += [
@@ -848,7 +790,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
 
 
 def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Block]:
-    methods = [m for m in ("greedy controller", REFERENCE_METHOD, "bound")
+    methods = [m for m in (*SCRIPTED_REFERENCES, "bound")
                if any((m, s, "net_profit") in table for s in scenarios)]
     if len(methods) < 2:
         return []
@@ -857,7 +799,8 @@ def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Blo
     return [
         Heading(2, "Solver comparison"),
         Paragraph("Net profit (IQM, 95% interval) of the scripted allocation controller "
-                  "(Eqs. 12-13 each step), the clairvoyant plan and its bound. The solvers' "
+                  "(Eqs. 12-13 each step; at its default and its tuned cruise speed), the "
+                  "clairvoyant plan and its bound. The solvers' "
                   "own benchmarks against published instances: `nox -s bench -- solvers`."),
         Table(("Method", *scenarios), rows),
     ]

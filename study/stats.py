@@ -195,3 +195,50 @@ def improvement_matrix(
             matrix[(x, y)] = p
             matrix[(y, x)] = Interval(1.0 - p.point, 1.0 - p.high, 1.0 - p.low)
     return matrix
+
+
+# ------------------------------------------------------------------ power
+
+# A two-sided test at 5% with 80% power detects a difference of (z_0.975 + z_0.8) standard
+# errors of the estimated difference: 1.960 + 0.842 = 2.80 (the normal approximation).
+DETECTABLE_Z = 2.80
+
+
+class VarianceComponents(NamedTuple):
+    """A score's variance split by level: between training seeds (what one more seed
+    averages out) and between episodes of one seed (what one more episode averages out)."""
+
+    between_seeds: float
+    within_seed: float
+
+
+def variance_components(scores: np.ndarray) -> VarianceComponents:
+    """The two levels of a [seeds, episodes] score matrix (one-way random effects, method of
+    moments): within = the pooled variance of episodes within a seed, between = the variance
+    of the seed means less what their episodes contribute to it (at least 0)."""
+    data = np.asarray(scores, dtype=float)
+    seeds, episodes = data.shape
+    within = float(data.var(axis=1, ddof=1).mean()) if episodes > 1 else 0.0
+    seed_means = data.mean(axis=1)
+    between = float(seed_means.var(ddof=1)) - within / episodes if seeds > 1 else 0.0
+    return VarianceComponents(max(between, 0.0), within)
+
+
+def mean_variance(parts: Sequence[VarianceComponents], seeds: int, episodes: int) -> float:
+    """The variance of a sum of independent means, each of ``seeds`` × ``episodes`` scores."""
+    return sum(p.between_seeds / seeds + p.within_seed / (seeds * episodes) for p in parts)
+
+
+def detectable_difference(parts: Sequence[VarianceComponents], seeds: int,
+                          episodes: int) -> float:
+    """The smallest true difference a study of ``seeds`` × ``episodes`` finds with 80% power
+    at 5% (two-sided): one part for a paired difference (both methods on the same episodes),
+    two for two independently trained methods."""
+    return DETECTABLE_Z * float(np.sqrt(mean_variance(parts, seeds, episodes)))
+
+
+def seeds_needed(parts: Sequence[VarianceComponents], episodes: int,
+                 difference: float) -> int:
+    """The fewest seeds (at ``episodes`` each) that detect ``difference`` as above."""
+    per_seed = sum(p.between_seeds + p.within_seed / episodes for p in parts)
+    return max(int(np.ceil(DETECTABLE_Z**2 * per_seed / difference**2)), 1)

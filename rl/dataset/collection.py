@@ -26,7 +26,7 @@ from rl.dataset.schema import FORMAT, VERSION, Dataset, DatasetError, pad_and_jo
 from study.world.config import ScenarioConfig, load_scenario, scenario_to_toml
 from study.world.evaluate import evaluate, mean_metrics
 from study.world.policies import Policy, RandomPolicy
-from study.world.seeding import DATASET_REFERENCE_OFFSET, episode_seeds
+from study.world.seeding import episode_seeds
 
 ArrayOrFloat = TypeVar("ArrayOrFloat", float, np.ndarray)
 
@@ -145,8 +145,8 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     expert_path = run_dir / "expert"
     torch.manual_seed(seed)
     models = _load_models(expert_path)
-    seeds_all = episode_seeds(seed, episodes)
-    reference_seeds = episode_seeds(seed + DATASET_REFERENCE_OFFSET, min(episodes, 10))
+    seeds_all = episode_seeds(seed, episodes, "train")
+    reference_seeds = episode_seeds(seed, min(episodes, 10), "validation")
     expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
     random_return = mean_metrics(evaluate(config, RandomPolicy(seed), reference_seeds))
     references = {"expert": expert_return["cumulative_reward"],

@@ -45,9 +45,9 @@ class TrainingBudget(StrictModel):
 def probe_rollouts(config: ScenarioConfig, episodes: int, seed: int) -> Rollout:
     """Whole episodes of the greedy controller and of random actions (fixed seeds): the
     transitions on which a candidate is first checked and described."""
-    seeds = probe_episode_seeds(seed, episodes)
-    greedy = record_rollout(config, GreedyController(config), seeds)
-    random = record_rollout(config, RandomPolicy(seed), [s + episodes for s in seeds])
+    greedy_seeds, random_seeds = probe_episode_seeds(seed, episodes)
+    greedy = record_rollout(config, GreedyController(config), greedy_seeds)
+    random = record_rollout(config, RandomPolicy(seed), random_seeds)
     return Rollout(state=concatenate([greedy.state, random.state]),
                    rewards=np.concatenate([greedy.rewards, random.rewards]),
                    terms={k: np.concatenate([greedy.terms[k], random.terms[k]])

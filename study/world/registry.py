@@ -193,3 +193,61 @@ register_method(
         "go to the allocated target (Eqs. 12-13), hover, repair",
     )
 )
+
+
+# ------------------------------------------------------------------ the greedy controller, tuned
+
+TUNING_STAGE = "greedy-tuning"
+
+
+def _tuning_settings(settings: dict[str, Any]):
+    from pydantic import ValidationError
+
+    from study.world.config import ConfigError, validation_error_line
+    from study.world.tuning import GreedyTuningConfig
+
+    try:
+        return GreedyTuningConfig.model_validate(settings)
+    except ValidationError as err:
+        raise ConfigError(validation_error_line(err, f"stages.{TUNING_STAGE}",
+                                                GreedyTuningConfig)) from None
+
+
+def _run_greedy_tuning(context: StageContext) -> None:
+    import json
+
+    from study.world.io import write_text_atomic
+    from study.world.tuning import TUNING_FILE, tune_greedy_cruise
+
+    result = tune_greedy_cruise(context.scenario, context.seed,
+                                _tuning_settings(context.settings))
+    write_text_atomic(context.out_dir / TUNING_FILE, json.dumps(result, indent=2))
+
+
+def _tuned_greedy(config: ScenarioConfig, seed: int, inputs: Mapping[str, Path]) -> Policy:
+    from study.world.tuning import TUNING_FILE, read_chosen_cruise
+
+    text = (inputs[TUNING_STAGE] / TUNING_FILE).read_text(encoding="utf-8")
+    return GreedyController(config, cruise_speed=read_chosen_cruise(text))
+
+
+def _check_tuning_grid(settings: dict[str, Any]) -> None:
+    _tuning_settings(settings)
+
+
+register_stage(StageSpec(
+    TUNING_STAGE, (), _run_greedy_tuning, _check_tuning_grid,
+    "the greedy controller's cruise speed chosen on validation episodes (study.world.tuning)",
+    resolve_settings=lambda settings: _tuning_settings(settings).model_dump(mode="json"),
+    work=lambda resolved: int(resolved["episodes"]), prior_s_per_unit=0.5))
+register_method(
+    MethodSpec(
+        "greedy controller (tuned)",
+        "baseline",
+        None,
+        "the greedy controller at the cruise speed of the best mean net profit on validation "
+        "episodes (stage greedy-tuning)",
+        needs=(TUNING_STAGE,),
+        load_policy=_tuned_greedy,
+    )
+)

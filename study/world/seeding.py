@@ -2,9 +2,9 @@
 
 A run (a study job, a ``python -m rl`` command) has one seed. Each consumer of randomness
 below gets its own stream from it, under a name, so two streams never share numbers by
-accident and a reader can see where each random number comes from. The values are the ones the
-project has always used (results are reproducible across this refactoring, which
-``python -m study study --preset smoke`` checks byte for byte).
+accident and a reader can see where each random number comes from. Episodes come in three
+disjoint sets (train, validation, test: below), so that nothing is chosen on, or learnt from,
+the episodes a report publishes.
 
 Streams of NumPy generators take a list ``[seed, TAG]`` (NumPy hashes it into an independent
 stream); the integer seeds that other libraries take (SB3, torch, Gymnasium's ``reset``) are
@@ -16,25 +16,60 @@ from __future__ import annotations
 import numpy as np
 
 # ------------------------------------------------------------------ episodes of the world
+#
+# Three disjoint sets of episodes (the evaluation protocol, docs/design.md):
+#
+#   train       what the learners see: MAISAC's and GAIL's training episodes, the datasets
+#   validation  everything that chooses something: the trainers' own evaluations, the
+#               dataset's reference returns, the tuning of the scripted baselines, the
+#               reward-design probe, the experiment log's comparisons of settings
+#   test        the report's numbers, and nothing else
+#
+# An episode seed's residue modulo 3 names its set, so no seed of one set can be drawn in
+# another, whatever the run seed or the number of episodes (tests/world/test_seeding.py).
 
-EVALUATION_TAG = 0x6E72  # the study's evaluation episodes
+EPISODE_SETS = ("train", "validation", "test")
+_SET_INDEX = {name: index for index, name in enumerate(EPISODE_SETS)}
+_EPISODE_SEED_LIMIT = 2**31 - 1  # the episode seeds fit an int32 (SB3, Gymnasium)
+_SEEDS_PER_SET = _EPISODE_SEED_LIMIT // len(EPISODE_SETS)
+EVALUATION_TAG = 0x6E72  # the hashed streams of the validation and test episodes
 
 
-def episode_seeds(seed: int, episodes: int) -> list[int]:
-    """Seeds of the evaluation episodes of one study seed: the same for every method."""
-    children = np.random.SeedSequence([seed, EVALUATION_TAG]).spawn(episodes)
-    return [int(child.generate_state(1)[0]) for child in children]
+def _check_set(episode_set: str) -> int:
+    try:
+        return _SET_INDEX[episode_set]
+    except KeyError:
+        raise ValueError(f"unknown episode set {episode_set!r} (known: "
+                         f"{', '.join(EPISODE_SETS)})") from None
 
 
-# Evaluation episodes of a trainer are episode_seeds(seed + offset, n), never a training seed.
-EXPERT_EVALUATION_OFFSET = 10_000  # MAISAC / GAIL's final evaluation
-OFFLINE_EVALUATION_OFFSET = 20_000  # the offline learners' evaluations
-DATASET_REFERENCE_OFFSET = 1  # the expert and random reference returns of a dataset
+def in_set(value: int, episode_set: str) -> int:
+    """The episode seed number ``value`` (any non-negative integer) of ``episode_set``."""
+    return len(EPISODE_SETS) * (int(value) % _SEEDS_PER_SET) + _check_set(episode_set)
+
+
+def episode_set_of(episode_seed: int) -> str:
+    """Which set an episode seed belongs to."""
+    return EPISODE_SETS[int(episode_seed) % len(EPISODE_SETS)]
+
+
+def episode_seeds(seed: int, episodes: int, episode_set: str) -> list[int]:
+    """The first ``episodes`` episodes of run seed ``seed`` in ``episode_set``: the same for
+    every method, and a prefix of any longer list (10 validation episodes are the first 10 of
+    200)."""
+    index = _check_set(episode_set)
+    children = np.random.SeedSequence([seed, EVALUATION_TAG, index]).spawn(episodes)
+    return [in_set(child.generate_state(1)[0], episode_set) for child in children]
 
 
 def training_episode_stream(seed: int) -> np.random.Generator:
-    """MAISAC's source of the seeds of its training episodes."""
+    """The source of a trainer's training episodes (``training_episodes``)."""
     return np.random.default_rng([seed, 0x5EED])
+
+
+def training_episodes(stream: np.random.Generator, count: int) -> list[int]:
+    """``count`` more training-set episode seeds from a ``training_episode_stream``."""
+    return [in_set(s, "train") for s in stream.integers(0, _SEEDS_PER_SET, size=count)]
 
 
 def warmup_action_stream(seed: int) -> np.random.Generator:
@@ -42,10 +77,11 @@ def warmup_action_stream(seed: int) -> np.random.Generator:
     return np.random.default_rng([seed, 0xAC7])
 
 
-def probe_episode_seeds(seed: int, episodes: int) -> list[int]:
-    """The reward-design probe's episodes of the greedy controller (the random policy's follow
-    them: ``seed * 7919 + episodes + i``)."""
-    return [seed * 7919 + i for i in range(episodes)]
+def probe_episode_seeds(seed: int, episodes: int) -> tuple[list[int], list[int]]:
+    """The reward-design probe's episodes of the greedy controller and of the random policy
+    (the probe helps choose a reward: validation episodes)."""
+    both = episode_seeds(seed, 2 * episodes, "validation")
+    return both[:episodes], both[episodes:]
 
 
 # ------------------------------------------------------------------ learners' networks

@@ -276,7 +276,7 @@ def test_the_plan_is_a_function_of_the_seed_not_of_the_clock(monkeypatch):
     from study.world.seeding import episode_seeds
 
     config = load_scenario("turbulent", max_steps=200)
-    seeds = episode_seeds(3, 2)
+    seeds = episode_seeds(3, 2, "test")
     first = evaluate(config, PlanFollower(config, seed=3), seeds)
     real_clock = time.perf_counter
     monkeypatch.setattr(time, "perf_counter", lambda: 100.0 * real_clock())

@@ -148,7 +148,7 @@ def test_metric_bars_figure_from_evaluated_episodes(tmp_path):
         for method in ("greedy controller", "random"):
             # [seeds, episodes] per metric, as the study aggregates them.
             make_policy = get_method(method).make_policy
-            runs = [evaluate(config, make_policy(config, seed), episode_seeds(seed, 4))
+            runs = [evaluate(config, make_policy(config, seed), episode_seeds(seed, 4, "test"))
                     for seed in (0, 1)]
             for metric in ("repair_rate", "energy_kj", "net_profit"):
                 scores = np.array([[e[metric] for e in run] for run in runs])

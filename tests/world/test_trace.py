@@ -28,12 +28,12 @@ def small(preset: str = "turbulent", **overrides) -> ScenarioConfig:
 @pytest.fixture(scope="module")
 def greedy_trace() -> EpisodeTrace:
     config = small()
-    return trace_episode(config, GreedyController(config), episode_seeds(0, 1)[0])
+    return trace_episode(config, GreedyController(config), episode_seeds(0, 1, "test")[0])
 
 
 def test_metrics_equal_the_batched_evaluation(preset):
     config = small(preset)
-    seeds = episode_seeds(3, 4)
+    seeds = episode_seeds(3, 4, "test")
     evaluated = evaluate(config, GreedyController(config), seeds)
     for seed, expected in zip(seeds, evaluated, strict=True):
         trace = trace_episode(config, GreedyController(config), seed)

@@ -1,0 +1,286 @@
+"""The evaluation protocol's parts of the report (docs/design.md, "The evaluation protocol").
+
+- which episodes every number is on (the test set; a validation study says so);
+- the scripted baselines tuned on validation episodes beside their defaults, and the tuned
+  controller as the reference a learner is "ahead of";
+- the mean beside the IQM where the trimming hides a tail (net profit, collisions), and the
+  share of episodes with a collision;
+- the power of the comparison: the smallest difference its seeds × episodes can detect;
+- the findings in words, generated from the test-set tables (``findings``), so that a rerun
+  that changes the ranking changes the sentences (the README quotes them; a test checks).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from study.document import Block, Bullets, Heading, Paragraph, Table
+from study.results import score_matrix
+from study.stats import (
+    DETECTABLE_Z,
+    VarianceComponents,
+    bootstrap_mean,
+    detectable_difference,
+    seeds_needed,
+    variance_components,
+)
+
+if TYPE_CHECKING:
+    from study.report import StudyRuns
+
+DEFAULT_CONTROLLER = "greedy controller"
+TUNED_CONTROLLER = "greedy controller (tuned)"
+TUNING_STAGE = "greedy-tuning"
+FINDINGS_FILE = "findings.md"
+SIDE_WORDS = {"ahead": "ahead of it", "level": "level with it", "behind": "behind it"}
+ONE_POINT = 1.0  # the difference of net profit whose sample size the power section gives
+
+
+def controller_reference(methods: Sequence[str]) -> str:
+    """The controller a learner is measured against: the tuned one where the study has it."""
+    return TUNED_CONTROLLER if TUNED_CONTROLLER in methods else DEFAULT_CONTROLLER
+
+
+def episode_set(config: dict) -> str:
+    return str(config.get("episode_set", "test"))
+
+
+def episodes_paragraph(config: dict) -> Paragraph:
+    """Which episodes the numbers are on, and which episodes chose what."""
+    chosen = ("The training episodes, the validation episodes (on which every setting, "
+              "the trainers' own evaluations and the tuned baselines' parameters were chosen) "
+              "and the test episodes are three disjoint sets with their own seed streams "
+              "(`study/world/seeding.py`).")
+    if episode_set(config) == "validation":
+        return Paragraph("**Every number in this report is on validation episodes**: this "
+                         "study compares settings, and its figures are for choosing them, "
+                         f"not for publishing. {chosen}")
+    return Paragraph(f"**Every number in this report is on test episodes**, used for nothing "
+                     f"but this report. {chosen}")
+
+
+# ------------------------------------------------------------------ what the IQM hides
+
+
+def mean_cells(episodes: pd.DataFrame, method: str, scenario: str) -> tuple[str, str, str]:
+    """Net profit's and collisions' plain means [95%] and the share of episodes with at
+    least one collision: what the IQM trims away."""
+    from study.report import _cell
+
+    rows = episodes[(episodes["method"] == method) & (episodes["scenario"] == scenario)]
+    cells = []
+    for metric in ("net_profit", "collisions"):
+        scores = score_matrix(rows, metric)
+        cells.append("–" if np.isnan(scores).any() else _cell(bootstrap_mean([scores])))
+    collisions = rows["collisions"].to_numpy(dtype=float)
+    share = "–" if np.isnan(collisions).any() else f"{(collisions > 0).mean():.2f}"
+    return cells[0], cells[1], share
+
+
+MEAN_TITLES = ("Net profit, mean", "Collisions, mean", "Episodes with a collision")
+
+
+# ------------------------------------------------------------------ the tuned baselines
+
+
+def _tuning(runs: StudyRuns, scenario: str, seed: int) -> dict | None:
+    from study.world.tuning import TUNING_FILE
+
+    folder = runs.stage_dirs.get((TUNING_STAGE, scenario, seed))
+    if folder is None or not (folder / TUNING_FILE).exists():
+        return None
+    return json.loads((folder / TUNING_FILE).read_text(encoding="utf-8"))
+
+
+def chosen_cruises(runs: StudyRuns, scenario: str) -> list[float]:
+    """The tuned controller's cruise speed of each seed (empty without the tuning)."""
+    found = [_tuning(runs, scenario, seed) for seed in runs.config["seeds"]]
+    return [float(t["chosen"]) for t in found if t is not None]
+
+
+def _speeds_text(speeds: Sequence[float]) -> str:
+    if speeds and len(set(speeds)) == 1:
+        return f"{speeds[0]:g} m/s on every seed"
+    return " / ".join(f"{s:g}" for s in speeds) + " m/s (seed by seed)"
+
+
+def _validation_net_profit(tuning: dict, speed: float) -> float:
+    return next(row["net_profit"] for row in tuning["grid"] if row["cruise_speed_mps"] == speed)
+
+
+def tuned_baseline_section(runs: StudyRuns, scenarios: Sequence[str], table) -> list[Block]:
+    """The tuned controller beside the default: the chosen speeds, their validation figures
+    and the test figures."""
+    from study.report import _cell
+
+    rows = []
+    for scenario in scenarios:
+        tunings = [t for seed in runs.config["seeds"]
+                   if (t := _tuning(runs, scenario, seed)) is not None]
+        if not tunings:
+            continue
+        speeds = [float(t["chosen"]) for t in tunings]
+        top = max(row["cruise_speed_mps"] for row in tunings[0]["grid"])  # the default's
+        default = np.mean([_validation_net_profit(t, top) for t in tunings])
+        tuned = np.mean([_validation_net_profit(t, t["chosen"]) for t in tunings])
+        test = [_cell(table.get((m, scenario, "net_profit"), (math.nan,) * 3))
+                for m in (DEFAULT_CONTROLLER, TUNED_CONTROLLER)]
+        rows.append((f"`{scenario}`", _speeds_text(speeds),
+                     f"{default:.2f} → {tuned:.2f}",
+                     *test))
+    if not rows:
+        return []
+    grid = tunings[0]["grid"]
+    return [
+        Heading(2, "The scripted baselines, tuned"),
+        Paragraph(
+            "The greedy controller's one free parameter, its cruise speed, is chosen for each "
+            "scenario and seed on validation episodes: every speed from "
+            f"{grid[0]['cruise_speed_mps']:g} to {grid[-1]['cruise_speed_mps']:g} m/s "
+            f"({len(grid)} speeds) on the seed's first {len(tunings[0]['episode_seeds'])} "
+            "validation episodes, keeping the highest mean net profit "
+            "(`study/world/tuning.py`). The default flies at the scenario's top speed. A "
+            "learner is ahead of the controller only if it is ahead of the tuned one. The "
+            "OR-Tools plan searches its cruise speeds itself."),
+        Table(("Scenario", "Chosen cruise", "Validation mean net profit, default → tuned",
+               "Test net profit, default (IQM)", "Test net profit, tuned (IQM)"),
+              tuple(rows)),
+    ]
+
+
+# ------------------------------------------------------------------ power
+
+
+def _components(episodes: pd.DataFrame, method: str, scenario: str) -> VarianceComponents:
+    rows = episodes[(episodes["method"] == method) & (episodes["scenario"] == scenario)]
+    return variance_components(score_matrix(rows, "net_profit"))
+
+
+def power_rows(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str]
+               ) -> list[tuple[str, ...]]:
+    """Per scenario: the detectable difference of net profit between two learners and
+    between a learner and the controller on the same episodes, and the seeds a 1-point
+    difference would need (at the study's episodes per seed)."""
+    from study.report import paired_differences
+
+    episodes = runs.table_episodes
+    seeds, per_seed = len(runs.config["seeds"]), int(runs.config["episodes"])
+    reference = controller_reference(runs.config["methods"])
+    rows = []
+    for scenario in scenarios:
+        present = [m for m in learners if ((episodes["method"] == m)
+                                           & (episodes["scenario"] == scenario)).any()]
+        if not present:
+            continue
+        parts = [_components(episodes, m, scenario) for m in present]
+        typical = VarianceComponents(float(np.mean([p.between_seeds for p in parts])),
+                                     float(np.mean([p.within_seed for p in parts])))
+        pair = [typical, typical]  # two independently trained learners
+        differences = [paired_differences(episodes, m, reference, scenario) for m in present]
+        paired_parts = [variance_components(d) for d in differences if d is not None]
+        cells = [f"`{scenario}`", f"{math.sqrt(typical.between_seeds):.2f}",
+                 f"{math.sqrt(typical.within_seed):.2f}",
+                 f"{detectable_difference(pair, seeds, per_seed):.2f}",
+                 f"{seeds_needed(pair, per_seed, ONE_POINT)}"]
+        if paired_parts:
+            paired_typical = VarianceComponents(
+                float(np.mean([p.between_seeds for p in paired_parts])),
+                float(np.mean([p.within_seed for p in paired_parts])))
+            cells += [f"{detectable_difference([paired_typical], seeds, per_seed):.2f}",
+                      f"{seeds_needed([paired_typical], per_seed, ONE_POINT)}"]
+        else:
+            cells += ["–", "–"]
+        rows.append(tuple(cells))
+    return rows
+
+
+def power_section(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str]
+                  ) -> list[Block]:
+    rows = power_rows(runs, scenarios, learners)
+    if not rows:
+        return []
+    seeds, per_seed = len(runs.config["seeds"]), int(runs.config["episodes"])
+    reference = controller_reference(runs.config["methods"])
+    return [
+        Heading(2, "What this sample can tell apart"),
+        Paragraph(
+            f"From the learners' own spread of net profit: its standard deviation between "
+            f"seeds (of a seed's true mean) and between the episodes of one seed, the "
+            f"smallest true difference of mean net profit that {seeds} seeds × {per_seed} "
+            f"episodes find with 80% power in a two-sided test at 5% ({DETECTABLE_Z:.2f} "
+            "standard errors, the normal approximation), for two learners trained apart and "
+            f"for a learner against the {reference} on the same episodes (the episode's "
+            "difficulty cancels); and the seeds, at the same episodes per seed, that a "
+            f"difference of {ONE_POINT:g} point would need. With 3 seeds the between-seed "
+            "part is itself a rough estimate: read these as sizes, not as exact figures. "
+            "Two methods whose difference is below the detectable one and whose intervals "
+            "overlap cannot be told apart by this study, which is not evidence that they are "
+            "equal."),
+        Table(("Scenario", "SD between seeds", "SD between episodes",
+               "Detectable, two learners", f"Seeds for {ONE_POINT:g} point, two learners",
+               "Detectable, paired with the controller",
+               f"Seeds for {ONE_POINT:g} point, paired"), tuple(rows)),
+    ]
+
+
+# ------------------------------------------------------------------ findings
+
+
+def findings(runs: StudyRuns, scenarios: Sequence[str], table,
+             learners: Sequence[str]) -> list[str]:
+    """One sentence per scenario on who beats whom, from the tables of this report alone."""
+    from study.report import REFERENCE_METHOD, paired, paired_differences
+
+    episodes = runs.table_episodes
+    reference = controller_reference(runs.config["methods"])
+    where = episode_set(runs.config)
+    said = []
+    for scenario in scenarios:
+        present = [m for m in learners if (m, scenario, "net_profit") in table]
+        if not present:
+            continue
+        best = max(present, key=lambda m: table[(m, scenario, "net_profit")][0])
+        best_iqm = table[(best, scenario, "net_profit")][0]
+        sentence = (f"`{scenario}` ({where} episodes): the best learner by net profit is "
+                    f"{best} ({best_iqm:.2f} IQM)")
+        pairs = [paired(m, scenario, d) for m in present
+                 if (d := paired_differences(episodes, m, reference, scenario)) is not None]
+        if pairs:
+            cruise = chosen_cruises(runs, scenario)
+            at = f" at {_speeds_text(cruise)}" if reference == TUNED_CONTROLLER and cruise else ""
+            groups = {side: [f"{p.method} ({p.mean.point:+.2f} [{p.mean.low:+.2f}, "
+                             f"{p.mean.high:+.2f}])" for p in pairs if p.side == side]
+                      for side in ("ahead", "level", "behind")}
+            parts = [f"{SIDE_WORDS[side]}: {', '.join(names)}" for side, names in groups.items()
+                     if names]
+            sentence += (f"; against the {reference}{at}, episode for episode (mean Δ net "
+                         f"profit [95%]), {'; '.join(parts)}")
+        plan = table.get((REFERENCE_METHOD, scenario, "net_profit"))
+        if plan is not None and plan[0] and not math.isnan(plan[0]):
+            sentence += (f"; the best learner reaches {best_iqm / plan[0]:.3f} of the "
+                         f"{REFERENCE_METHOD}'s {plan[0]:.2f}")
+        said.append(sentence + ".")
+    return said
+
+
+def findings_text(study: str, sentences: Sequence[str]) -> str:
+    """``findings.md``: the findings as the README quotes them."""
+    lines = [f"What the `{study}` study finds (net profit, Eq. 10; generated from its tables):",
+             "", *(f"- {s}" for s in sentences)]
+    return "\n".join(lines) + "\n"
+
+
+def findings_section(sentences: Sequence[str]) -> list[Block]:
+    if not sentences:
+        return []
+    return [Heading(2, "Findings"),
+            Paragraph("Generated from the tables below (a rerun that changes them changes "
+                      "these sentences); \"ahead\" or \"behind\": the interval of the mean "
+                      "paired difference excludes 0, \"level\": it does not."),
+            Bullets(tuple(sentences))]
