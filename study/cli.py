@@ -108,6 +108,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
         methods=_split(args.methods),
         seeds=_seeds(args.seeds),
         episodes=args.episodes,
+        episode_set=args.episode_set,
     )  # checks every scenario and stage setting: a bad one fails before any work starts
     _writable(args.runs, "--runs")
     _writable(args.out, "--out")
@@ -203,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--methods", default=None, help="comma-separated")
     study.add_argument("--seeds", default=None, help="comma-separated integers")
     study.add_argument("--episodes", type=int, default=None)
+    study.add_argument("--episode-set", choices=("test", "validation"), default=None,
+                       help="evaluate on the test episodes (the preset's, a report's) or on "
+                       "validation episodes (to compare settings; give it its own --out, it "
+                       "shares the trained stages of the same --name)")
     study.add_argument("--runs", default="runs", help="where the stages work (runs/<name>/)")
     study.add_argument("--out", default="reports", help="where reports go (reports/<name>/)")
     study.add_argument("--executor", default="process", help="serial, process or ray")

@@ -660,6 +660,9 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     from study.figures import metric_bars_figure
     from study.report_protocol import (
         FINDINGS_FILE,
+        TUNING_COLUMNS,
+        TUNING_TABLE,
+        chosen_cruises,
         episode_set,
         episodes_paragraph,
         findings,
@@ -667,6 +670,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         findings_text,
         power_section,
         tuned_baseline_section,
+        tuning_rows,
     )
 
     runs = read_runs(manifest_path)
@@ -710,7 +714,10 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         Paragraph(_training_reward_note(config)),
     ]
     learners = [m for m in _methods_in_order(runs) if m in LEARNERS]
-    found = findings(runs, scenarios, table, learners)
+    tuning = tuning_rows(runs, scenarios)
+    if tuning:
+        write_text_atomic(out_dir / TUNING_TABLE, csv_text(tuning, TUNING_COLUMNS))
+    found = findings(runs, scenarios, table, learners, chosen_cruises(tuning))
     write_text_atomic(out_dir / FINDINGS_FILE, findings_text(config["name"], found))
     blocks += findings_section(found)
     blocks += [
@@ -787,6 +794,22 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     write_text_atomic(out_dir / "report.html",
                       to_html(blocks, f"Study {config['name']}", out_dir))
     return out_dir
+
+
+def findings_of_report(folder: Path) -> str:
+    """The findings a written report folder states (``findings.md``), generated again from its
+    own ``episodes.csv``, ``study.toml`` and ``tuning.csv``: the check of the sentences that the
+    README quotes (tests/study/test_findings.py)."""
+    from study.report_protocol import TUNING_TABLE, chosen_cruises, findings, findings_text
+
+    results = load_results(folder)
+    runs = StudyRuns(results, {}, table_mixture(results.config), {}, {}, "", [])
+    tuning_path = Path(folder) / TUNING_TABLE
+    tuning = pd.read_csv(tuning_path).to_dict("records") if tuning_path.exists() else []
+    learners = [m for m in _methods_in_order(runs) if m in LEARNERS]
+    sentences = findings(runs, list(results.config["scenarios"]), aggregate(runs), learners,
+                         chosen_cruises(tuning))
+    return findings_text(results.config["name"], sentences)
 
 
 def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Block]:

@@ -38,6 +38,8 @@ DEFAULT_CONTROLLER = "greedy controller"
 TUNED_CONTROLLER = "greedy controller (tuned)"
 TUNING_STAGE = "greedy-tuning"
 FINDINGS_FILE = "findings.md"
+TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the report
+TUNING_COLUMNS = ("scenario", "seed", "cruise_speed_mps", "validation_net_profit", "chosen")
 SIDE_WORDS = {"ahead": "ahead of it", "level": "level with it", "behind": "behind it"}
 ONE_POINT = 1.0  # the difference of net profit whose sample size the power section gives
 
@@ -98,10 +100,28 @@ def _tuning(runs: StudyRuns, scenario: str, seed: int) -> dict | None:
     return json.loads((folder / TUNING_FILE).read_text(encoding="utf-8"))
 
 
-def chosen_cruises(runs: StudyRuns, scenario: str) -> list[float]:
-    """The tuned controller's cruise speed of each seed (empty without the tuning)."""
-    found = [_tuning(runs, scenario, seed) for seed in runs.config["seeds"]]
-    return [float(t["chosen"]) for t in found if t is not None]
+def tuning_rows(runs: StudyRuns, scenarios: Sequence[str]) -> list[dict]:
+    """Every speed of every tuning job (``tuning.csv``): what was chosen, on what."""
+    rows = []
+    for scenario in scenarios:
+        for seed in runs.config["seeds"]:
+            tuning = _tuning(runs, scenario, seed)
+            for row in tuning["grid"] if tuning else []:
+                rows.append({"scenario": scenario, "seed": seed,
+                             "cruise_speed_mps": row["cruise_speed_mps"],
+                             "validation_net_profit": row["net_profit"],
+                             "chosen": int(row["cruise_speed_mps"] == tuning["chosen"])})
+    return rows
+
+
+def chosen_cruises(rows: Sequence[dict]) -> dict[str, list[float]]:
+    """scenario → the tuned controller's cruise speed of each seed, from ``tuning_rows`` (or
+    a ``tuning.csv`` read back)."""
+    chosen: dict[str, list[float]] = {}
+    for row in rows:
+        if int(row["chosen"]):
+            chosen.setdefault(str(row["scenario"]), []).append(float(row["cruise_speed_mps"]))
+    return chosen
 
 
 def _speeds_text(speeds: Sequence[float]) -> str:
@@ -232,9 +252,10 @@ def power_section(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[
 # ------------------------------------------------------------------ findings
 
 
-def findings(runs: StudyRuns, scenarios: Sequence[str], table,
-             learners: Sequence[str]) -> list[str]:
-    """One sentence per scenario on who beats whom, from the tables of this report alone."""
+def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequence[str],
+             cruises: dict[str, list[float]]) -> list[str]:
+    """One sentence per scenario on who beats whom, from the tables of this report alone
+    (``cruises``: ``chosen_cruises``), so that the README can quote them checked."""
     from study.report import REFERENCE_METHOD, paired, paired_differences
 
     episodes = runs.table_episodes
@@ -252,7 +273,7 @@ def findings(runs: StudyRuns, scenarios: Sequence[str], table,
         pairs = [paired(m, scenario, d) for m in present
                  if (d := paired_differences(episodes, m, reference, scenario)) is not None]
         if pairs:
-            cruise = chosen_cruises(runs, scenario)
+            cruise = cruises.get(scenario, [])
             at = f" at {_speeds_text(cruise)}" if reference == TUNED_CONTROLLER and cruise else ""
             groups = {side: [f"{p.method} ({p.mean.point:+.2f} [{p.mean.low:+.2f}, "
                              f"{p.mean.high:+.2f}])" for p in pairs if p.side == side]

@@ -34,7 +34,7 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from scipy.stats import rankdata
+from scipy.stats import norm, rankdata
 
 DEFAULT_REPLICATES = 2000
 
@@ -201,7 +201,7 @@ def improvement_matrix(
 
 # A two-sided test at 5% with 80% power detects a difference of (z_0.975 + z_0.8) standard
 # errors of the estimated difference: 1.960 + 0.842 = 2.80 (the normal approximation).
-DETECTABLE_Z = 2.80
+DETECTABLE_Z = float(norm.ppf(0.975) + norm.ppf(0.80))
 
 
 class VarianceComponents(NamedTuple):
