@@ -20,7 +20,7 @@ import numpy as np
 from study.world.allocation import Allocator, register_allocator
 from study.world.config import ScenarioConfig
 from study.world.policies import Policy
-from study.world.registry import MethodSpec, register_method
+from study.world.registry import REFERENCE_EPISODE, MethodSpec, register_method
 
 ALLOCATOR_METHODS = ("ortools", "cpsat", "cvxpy-lp", "cvxpy-milp")
 
@@ -54,6 +54,36 @@ def _check_bound_size(config: ScenarioConfig) -> None:
                          "use fewer AUVs or damaged nodes")
 
 
+# The prior cost of an evaluation episode relative to the quick study's (REFERENCE_EPISODE;
+# MethodSpec.prior_seconds_per_episode), fitted to one core's CPU seconds an episode on the
+# presets (an AMD EPYC): the plan calm 2.9, turbulent 3.4, rush 2.4, fleet 34, almost all of it
+# the first plan's search (the hard study's run: 24 s on fleet against the quick study's 2.7);
+# the bound calm 0.20, rush 0.21, fleet 1.1. So the plan's prior on rush is 2.0 s, on fleet 27.
+PLAN_SIZE_EXPONENT = 1.8  # the first plan's search over damaged nodes × AUVs
+REPLAN_SHARE = 0.1  # a re-plan after a failure, over the first plan's cost
+BOUND_SIZE_EXPONENT = 0.8  # HiGHS on the LP's arcs
+
+
+def _plan_work(config: ScenarioConfig) -> float:
+    damaged = max(config.n_damaged_at_reset, 1)
+    failures = ((config.n_nodes - damaged) * config.nodes.failure_rate_per_s
+                * config.max_steps * config.dt_s)  # expected failures: one re-plan each
+    return (damaged * config.n_auvs) ** PLAN_SIZE_EXPONENT * (1.0 + REPLAN_SHARE * failures)
+
+
+def _plan_cost_scale(config: ScenarioConfig) -> float:
+    return _plan_work(config) / _plan_work(REFERENCE_EPISODE)
+
+
+def _bound_arcs(config: ScenarioConfig) -> int:
+    damaged = config.n_damaged_at_reset
+    return config.n_auvs * (damaged * damaged + damaged + 1)
+
+
+def _bound_cost_scale(config: ScenarioConfig) -> float:
+    return (_bound_arcs(config) / _bound_arcs(REFERENCE_EPISODE)) ** BOUND_SIZE_EXPONENT
+
+
 def _allocator(method: str) -> Allocator:
     def allocate(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
         from solvers.assignment import allocate_with
@@ -67,11 +97,13 @@ def _allocator(method: str) -> Allocator:
 register_method(MethodSpec(
     "OR-Tools plan", "solver", _plan_follower,
     "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
-    prior_s_per_episode=2.7))  # the quick study's 27-33 s for 11 episodes (2-core AMD EPYC)
+    prior_s_per_episode=2.7,  # the quick study's 27-33 s for 11 episodes (2-core AMD EPYC)
+    prior_scale=_plan_cost_scale))
 register_method(MethodSpec(
     "bound", "bound", None,
     "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "
     "the scenario's speed range (docs/model.md)",
-    run_episodes=_plan_bound_episodes, check_scenario=_check_bound_size))
+    run_episodes=_plan_bound_episodes, check_scenario=_check_bound_size,
+    prior_scale=_bound_cost_scale))
 for _method in ALLOCATOR_METHODS:
     register_allocator(_method, _allocator(_method))

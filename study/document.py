@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import html
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -95,3 +96,28 @@ def to_html(blocks: list[Block], title: str, folder: Path) -> str:
              "figcaption{font-style:italic;color:#444}")
     return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
             f"</title><style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+# ------------------------------------------------------------------ numbers in cells
+
+
+def format_number(value: float) -> str:
+    if math.isnan(value):
+        return "–"
+    if value == 0:
+        return "0"
+    magnitude = abs(value)
+    if magnitude >= 100:
+        return f"{value:.1f}"
+    if magnitude >= 1:
+        return f"{value:.2f}"
+    return f"{value:.3g}"
+
+
+def interval_cell(interval: tuple[float, float, float]) -> str:
+    point, low, high = interval
+    if math.isnan(point):
+        return "–"  # e.g. the bound has only a net profit
+    if low == high:
+        return format_number(point)
+    return f"{format_number(point)} [{format_number(low)}, {format_number(high)}]"

@@ -2,10 +2,11 @@
 
 The scheduler (``run_graph``, ``Schedule``) is the same for all three: it keeps as many jobs
 running as the backend has slots, each time starting the ready job (its upstream jobs finished)
-with the longest remaining chain of expected cost behind it (critical path first), and waits for
-any one to finish. A job's expected cost is its work units (steps, episodes) × its stage's
-seconds per unit measured in this run, or the stage's stated prior until then; the same model
-gives the ETA of the progress line. A failed job's downstream jobs are skipped; independent jobs
+with the longest remaining chain of expected cost behind it (critical path first; a cheap first
+job of a cost group not yet measured goes before), and waits for any one to finish. A job's
+expected cost is its work units (steps, episodes) × its stage's seconds per unit measured in
+this run, or the stage's stated prior until then; the same model gives the ETA of the progress
+line. A failed job's downstream jobs are skipped; independent jobs
 still run, so one failure loses no finished or unrelated work. The order never changes a
 result: each job is deterministic given its own settings and seed.
 
@@ -39,6 +40,17 @@ from study.world.progress import Clock, Progress
 
 EXECUTORS = ("serial", "process", "ray")
 POLL_S = 1.0  # how often the progress line reads the running jobs' reports
+# A running job's remaining time (Schedule.running_left_s): its own rate is trusted fully from
+# this share of its steps on, blended with the cost model's below it (a few steps after the
+# start-up say little of the rate); one past its expected cost has this share of its elapsed
+# time left (a job that overran once tends to run on a while); and never less than a poll.
+TRUST_SHARE = 0.2
+OVERRUN_SHARE = 0.5
+MIN_LEFT_S = POLL_S
+# A cost group's first job starts before the longest chains when it is this cheap against the
+# ETA (Schedule.probes): an early measurement of each group for a small delay.
+PROBE_SHARE = 0.05
+PACE_OUTLIER = 3.0  # a finished job further off its prior is left out of the machine's pace
 
 
 class Backend(Protocol):
@@ -303,12 +315,26 @@ class Schedule:
     this run (the summed wall seconds of the group's finished jobs over their summed units),
     else its prior scaled by the machine's pace (the finished jobs' wall seconds over what
     their priors predicted: the priors were measured on one machine, and a machine twice as
-    fast is so for every stage). A running job that reported progress (d of t steps after e
-    seconds) has e·(t − d)/d left, one that did not max(cost − e, 0). A job's chain is its
-    remaining cost plus the longest chain among the jobs that read it; ready jobs start longest
-    chain first (ties: the graph's order). The ETA is the larger of the remaining work spread
-    over the slots and the longest chain: neither can be beaten, and on a full pool the first
-    rules."""
+    fast is so for every stage; a job more than ``PACE_OUTLIER`` off its prior is left out
+    of the pace); and never less than the elapsed seconds per unit of a job of the group still
+    running (one that overran says the group is that slow at least).
+
+    A running job's remaining time (``running_left_s``) blends two estimates: the cost model's,
+    max(cost − e, ``OVERRUN_SHARE``·e) after e seconds, and, once it reported d of t steps, its
+    own rate's, e·(t − d)/d, weighted by min(d/t ÷ ``TRUST_SHARE``, 1). So a first report of a
+    few steps after the job's start-up (imports, a warm-up) moves the estimate by at most about
+    e ÷ ``TRUST_SHARE`` instead of e·t/d, and from ``TRUST_SHARE`` of its steps on the job's own
+    rate rules. A running job always has at least ``MIN_LEFT_S`` left: one past its expected cost
+    has a share of its elapsed time still to go, never 0 (the ETA reads 0 only when nothing is
+    left).
+
+    A job's chain is its remaining cost plus the longest chain among the jobs that read it;
+    ready jobs start longest chain first (ties: the graph's order), after the probes: the first
+    job of each group not yet measured where it costs at most ``PROBE_SHARE`` of the ETA
+    (``probes``). The ETA is the larger of the remaining work spread over the slots and the
+    longest chain: neither can be beaten, and on a full pool the first rules. It is the
+    model's estimate as it stands; the progress line limits how far the value it shows moves
+    between two redraws (``Progress.shown_eta``)."""
 
     def __init__(self, jobs: Sequence[GraphJob], slots: int, clock: Clock,
                  progress_of: Callable[[Any], tuple[int, int] | None] | None = None) -> None:
@@ -328,29 +354,48 @@ class Schedule:
                 if need in self._readers:
                     self._readers[need].append(job.key)
         self._measured: dict[str, tuple[float, int]] = {}  # group → (seconds, units)
-        self._predicted_s = 0.0  # what the priors predicted for the finished jobs
+        # The finished jobs within PACE_OUTLIER of their priors: what the priors predicted
+        # for them, and what they took (the machine's pace).
+        self._predicted_s = 0.0
+        self._paced_s = 0.0
 
     # -------------------------------------------------------------- costs
 
     def pace(self) -> float:
-        """The finished jobs' wall seconds over their priors' seconds (1 before any)."""
-        measured_s = sum(seconds for seconds, _ in self._measured.values())
-        return measured_s / self._predicted_s if self._predicted_s > 0 else 1.0
+        """The finished jobs' wall seconds over their priors' seconds (1 before any), leaving
+        out a job more than a factor ``PACE_OUTLIER`` off its prior: that says its prior
+        misjudged it (its own group is measured now), not that the machine is that slow."""
+        return self._paced_s / self._predicted_s if self._predicted_s > 0 else 1.0
 
     def seconds_per_unit(self, job: GraphJob) -> float:
         seconds, units = self._measured.get(job.cost_group, (0.0, 0))
-        return seconds / units if units else job.prior_s_per_unit * self.pace()
+        rate = seconds / units if units else job.prior_s_per_unit * self.pace()
+        # A running job of the group that has taken longer than this rate allows is the best
+        # evidence there is before the group's first job ends (a prior 10x too low, say).
+        now = self.clock()
+        for key, began in self.started.items():
+            other = self.jobs[key]
+            if other.cost_group == job.cost_group and other.work > 0:
+                rate = max(rate, (now - began) / other.work)
+        return rate
+
+    def running_left_s(self, job: GraphJob, elapsed: float) -> float:
+        """Expected seconds left of a job that has run ``elapsed`` seconds (see the class)."""
+        expected = job.work * self.seconds_per_unit(job)
+        left = max(expected - elapsed, OVERRUN_SHARE * elapsed)
+        report = self.progress_of(job) if self.progress_of is not None else None
+        if report is not None and report[0] > 0:
+            done, total = min(report[0], report[1]), report[1]
+            own = elapsed * (total - done) / done
+            trust = min(done / total / TRUST_SHARE, 1.0)
+            left = trust * own + (1.0 - trust) * left
+        return max(left, MIN_LEFT_S)
 
     def remaining_s(self, key: str) -> float:
         """Expected seconds left of the job ``key`` (0 once it is no longer pending)."""
         job = self.jobs[key]
         if key in self.started:
-            elapsed = self.clock() - self.started[key]
-            report = self.progress_of(job) if self.progress_of is not None else None
-            if report is not None and report[0] > 0:
-                done, total = report
-                return elapsed * max(total - done, 0) / done
-            return max(job.work * self.seconds_per_unit(job) - elapsed, 0.0)
+            return self.running_left_s(job, self.clock() - self.started[key])
         return job.work * self.seconds_per_unit(job) if key in self.waiting else 0.0
 
     def chains(self) -> dict[str, float]:
@@ -369,7 +414,9 @@ class Schedule:
         return chain
 
     def eta_s(self) -> float:
-        chains = self.chains()
+        return self._eta(self.chains())
+
+    def _eta(self, chains: dict[str, float]) -> float:
         if not chains:
             return 0.0
         work = sum(self.remaining_s(key) for key in chains)
@@ -388,7 +435,8 @@ class Schedule:
         return blocked
 
     def next_jobs(self) -> list[GraphJob]:
-        """The ready jobs to start now, longest chain first, to fill the free slots."""
+        """The ready jobs to start now, to fill the free slots: probes first (``probes``),
+        then longest chain first."""
         free = self.slots - len(self.started)
         if free <= 0:
             return []
@@ -396,7 +444,25 @@ class Schedule:
                  if not any(n in self.waiting or n in self.started for n in job.needs)]
         chains = self.chains()
         ready.sort(key=lambda job: (-chains[job.key], self._order[job.key]))
+        probes = self.probes(ready, self._eta(chains))
+        ready.sort(key=lambda job: job.key not in probes)  # stable: chains within each
         return ready[:free]
+
+    def probes(self, ready: Sequence[GraphJob], eta: float) -> set[str]:
+        """Of ``ready`` (in start order), the first job of each cost group that has no job
+        finished or running, where its expected cost is at most ``PROBE_SHARE`` of the ETA.
+        Until a group's first job ends its cost is a prior's guess, and one that is far off
+        (a scenario it misjudges) is better found while other work is left than at the end,
+        where nothing else runs beside it and the ETA misses by all of it; a cheap job costs
+        the longest chain little for that."""
+        known = set(self._measured) | {self.jobs[key].cost_group for key in self.started}
+        probes: dict[str, str] = {}
+        for job in ready:
+            group = job.cost_group
+            if (group not in known and group not in probes
+                    and self.remaining_s(job.key) <= PROBE_SHARE * eta):
+                probes[group] = job.key
+        return set(probes.values())
 
     def start(self, job: GraphJob) -> None:
         del self.waiting[job.key]
@@ -410,7 +476,10 @@ class Schedule:
         self.finished.add(job.key)
         seconds, units = self._measured.get(job.cost_group, (0.0, 0))
         self._measured[job.cost_group] = (seconds + self.clock() - began, units + job.work)
-        self._predicted_s += job.work * job.prior_s_per_unit
+        predicted, took = job.work * job.prior_s_per_unit, self.clock() - began
+        if predicted / PACE_OUTLIER <= took <= predicted * PACE_OUTLIER:
+            self._predicted_s += predicted
+            self._paced_s += took
 
     def running_note(self) -> str:
         """Every running job: 'label d/t' where it reported its steps, else 'label Ns' (the
@@ -431,9 +500,10 @@ def run_graph(jobs: Sequence[GraphJob], backend: Backend, function: Callable[[An
               stream: TextIO | None = None) -> dict[str, str]:
     """Run ``function(job)`` for every job once its ``needs`` (keys of other jobs in ``jobs``;
     keys not in ``jobs`` count as finished) have finished, at most ``backend.slots`` at a time,
-    longest remaining chain first (``Schedule``). Returns {failed job key: message}; jobs
-    downstream of a failure are skipped, not counted as failed. ``progress_of(job)``: the
-    (steps done, steps) a running job reported, for the line and the ETA."""
+    in ``Schedule.next_jobs``'s order (longest remaining chain first, after the probes).
+    Returns {failed job key: message}; jobs downstream of a failure are skipped, not counted as
+    failed. ``progress_of(job)``: the (steps done, steps) a running job reported, for the line
+    and the ETA."""
     schedule = Schedule(jobs, getattr(backend, "slots", 1), clock, progress_of)
     running: dict[Any, GraphJob] = {}
     per_stage = Counter(job.stage for job in jobs)

@@ -390,7 +390,7 @@ def build_jobs(config: StudyConfig, runs_root: Path) -> list[Job]:
                                     f"{seed}", tuple(j.key for j in needs.values()), context,
                                     spec, (mixture or single_mixture) if reads_data else "",
                                     config.episodes + recorded,
-                                    method_spec.prior_s_per_episode))
+                                    method_spec.prior_seconds_per_episode(scenario)))
     return jobs
 
 

@@ -14,34 +14,44 @@ paper's ordering holds (docs/design.md, "Statistics").
 
 from __future__ import annotations
 
-import csv
 import itertools
 import json
 import math
 import platform
 import shutil
 from collections.abc import Sequence
-from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
-from study.document import Block, Bullets, Heading, Image, Paragraph, Table, to_html, to_markdown
+from study.document import (
+    Block,
+    Bullets,
+    Heading,
+    Image,
+    Paragraph,
+    Table,
+    format_number,
+    interval_cell,
+    to_html,
+    to_markdown,
+)
 from study.machine import git_commit
+from study.paired import paired, paired_differences, paired_row, paired_verdict
+from study.report_protocol import REFERENCE_METHOD
 from study.results import (
     EPISODE_FRAME_COLUMNS,
     PER_SEED_COLUMNS,
-    StudyResults,
     dataset_qualities,
     load_results,
     score_matrix,
     slug,
     write_frame,
 )
-from study.stats import Interval, bootstrap_mean, improvement_matrix
+from study.stats import Interval, improvement_matrix
+from study.study_runs import StudyRuns, _read_csv, read_runs, table_mixture
 from study.world.config import load_scenario
 from study.world.io import copy_file_atomic, csv_text, write_text_atomic
 from study.world.metrics import METRIC_NAMES
@@ -64,77 +74,12 @@ PAPER_TABLE_I = (
     ("GAIL", -1276.52, 0.39, 167.81, 5.7),
 )
 
-REFERENCE_METHOD = "OR-Tools plan"  # the optimisation reference every method is measured against
 
 PACKAGES = ("numpy", "numba", "scipy", "torch", "stable-baselines3", "gymnasium", "pettingzoo",
             "pydantic", "ortools", "cvxpy", "highspy", "rerun-sdk", "matplotlib", "minari")
 
 ONLINE_LEARNERS = {"MAISAC": "expert", "GAIL": "gail"}  # method → stage with its curve
 OFFLINE_LEARNERS = {"MAICQL": "maicql", "BC": "bc", "IQL": "iql"}
-
-
-# ------------------------------------------------------------------ reading the runs
-
-
-@dataclass
-class StudyRuns:
-    """What the jobs of one study wrote (``study.results``), indexed for the report."""
-
-    results: StudyResults
-    scenario_toml: dict[str, str]
-    table_mixture: str  # the mixture whose learners Table I shows ('' without a ladder)
-    evaluate_dirs: dict[tuple[str, str, int], Path]  # Table I's jobs only
-    stage_dirs: dict[tuple[str, str, int], Path]  # (stage, scenario, seed) → folder
-    git_commit: str  # the code the study's jobs ran with ("A, then B" when resumed)
-    machines: list[dict[str, Any]]  # the machines the jobs ran on (study/machine.py)
-
-    @property
-    def study_dir(self) -> Path:
-        return self.results.folder
-
-    @property
-    def config(self) -> dict[str, Any]:
-        return self.results.config
-
-    @property
-    def table_episodes(self) -> pd.DataFrame:
-        """The episodes of Table I: every method, the ladder's learners on one mixture."""
-        episodes = self.results.episodes
-        return episodes[episodes["mixture"].isin(["", self.table_mixture])] if (
-            self.table_mixture) else episodes
-
-
-def table_mixture(config: dict[str, Any]) -> str:
-    """Table I shows the ladder's learners trained on the expert's data (or the first)."""
-    mixtures = config.get("mixtures") or []
-    return "" if not mixtures else ("expert" if "expert" in mixtures else mixtures[0])
-
-
-def read_runs(manifest_path: Path) -> StudyRuns:
-    manifest_path = Path(manifest_path)
-    if not manifest_path.exists():
-        raise FileNotFoundError(f"{manifest_path}: no study manifest (run the study first)")
-    results = load_results(manifest_path)
-    manifest = results.manifest
-    shown = table_mixture(results.config)
-    evaluate_dirs, stage_dirs = {}, {}
-    for job in results.jobs.itertuples():
-        if shown and job.mixture not in ("", shown):
-            continue
-        if job.stage == "evaluate":
-            evaluate_dirs[(job.method, job.scenario, job.seed)] = Path(job.folder)
-        else:
-            stage_dirs[(job.stage, job.scenario, job.seed)] = Path(job.folder)
-    commits = manifest.get("git_commits") or [manifest.get("git_commit", "unknown")]
-    return StudyRuns(results, manifest["scenarios"], shown, evaluate_dirs, stage_dirs,
-                     ", then ".join(commits), manifest.get("machines", []))
-
-
-def _read_csv(path: Path) -> list[dict[str, float]]:
-    if not path.exists():
-        return []
-    with path.open(newline="", encoding="utf-8") as handle:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 
 # ------------------------------------------------------------------ aggregates
@@ -154,28 +99,6 @@ def aggregate(runs: StudyRuns) -> Aggregates:
     # Insertion order method-major, as the jobs came (the figures keep it).
     order = list(dict.fromkeys((m, s) for m, s, _ in table))
     return {(m, s, metric): table[(m, s, metric)] for m, s in order for metric in METRIC_NAMES}
-
-
-def _fmt(value: float) -> str:
-    if math.isnan(value):
-        return "–"
-    if value == 0:
-        return "0"
-    magnitude = abs(value)
-    if magnitude >= 100:
-        return f"{value:.1f}"
-    if magnitude >= 1:
-        return f"{value:.2f}"
-    return f"{value:.3g}"
-
-
-def _cell(interval: tuple[float, float, float]) -> str:
-    point, low, high = interval
-    if math.isnan(point):
-        return "–"  # e.g. the bound has only a net profit
-    if low == high:
-        return _fmt(point)
-    return f"{_fmt(point)} [{_fmt(low)}, {_fmt(high)}]"
 
 
 # ------------------------------------------------------------------ the report
@@ -202,8 +125,8 @@ def _table_i(runs: StudyRuns, table, scenario: str) -> Table:
     rows = []
     for method in _methods_in_order(runs):
         if (method, scenario, METRIC_NAMES[0]) in table:
-            rows.append((method, *(_cell(table[(method, scenario, m)]) for m in METRIC_NAMES),
-                         *mean_cells(runs.table_episodes, method, scenario)))
+            iqms = (interval_cell(table[(method, scenario, m)]) for m in METRIC_NAMES)
+            rows.append((method, *iqms, *mean_cells(runs.table_episodes, method, scenario)))
     return Table(("Method", *(f"{COLUMN_TITLES[m]}, IQM" for m in METRIC_NAMES), *MEAN_TITLES),
                  tuple(rows))
 
@@ -388,76 +311,6 @@ def _improvement_section(runs: StudyRuns, scenarios: list[str], figures: Path) -
 
 
 # ------------------------------------------------------------------ paired with the controller
-
-
-PAIR_KEYS = ["seed", "episode_seed"]
-
-
-def paired_differences(episodes: pd.DataFrame, method: str, reference: str, scenario: str,
-                       metric: str = "net_profit") -> np.ndarray | None:
-    """[seeds, episodes] of ``method``'s ``metric`` minus ``reference``'s on the same episode
-    (same training seed, same episode seed), or None where the two did not fly the same
-    episodes."""
-    def one(name: str) -> pd.DataFrame:
-        rows = episodes[(episodes["method"] == name) & (episodes["scenario"] == scenario)]
-        return rows[[*PAIR_KEYS, "episode", metric]]
-
-    ours, theirs = one(method), one(reference)
-    if ours.empty or len(ours) != len(theirs):
-        return None
-    joined = ours.merge(theirs, on=PAIR_KEYS, suffixes=("", "_reference"))
-    if len(joined) != len(ours):
-        return None
-    joined["difference"] = joined[metric] - joined[f"{metric}_reference"]
-    return score_matrix(joined, "difference")
-
-
-@dataclass(frozen=True)
-class Paired:
-    """One method against the controller in one scenario: the [seeds, episodes] differences
-    and their mean with its interval (bootstrapped once, for the table and the verdict)."""
-
-    method: str
-    scenario: str
-    differences: np.ndarray
-    mean: Interval
-
-    @property
-    def side(self) -> str:
-        """ahead or behind where the interval excludes 0, else level."""
-        return "ahead" if self.mean.low > 0 else "behind" if self.mean.high < 0 else "level"
-
-    @property
-    def seeds_ahead(self) -> int:
-        return int((self.differences.mean(axis=1) > 0).sum())
-
-
-def paired(method: str, scenario: str, differences: np.ndarray) -> Paired:
-    return Paired(method, scenario, differences, bootstrap_mean([differences]))
-
-
-def paired_row(pair: Paired) -> tuple[str, ...]:
-    """One row of the paired table: the mean difference [95%], bold where the interval
-    excludes 0; each seed's mean difference; the episodes won."""
-    mean, differences = pair.mean, pair.differences
-    cell = f"{mean.point:+.2f} [{mean.low:+.2f}, {mean.high:+.2f}]"
-    if pair.side != "level":
-        cell = f"**{cell}**"
-    seeds = differences.mean(axis=1)
-    return (pair.method, f"`{pair.scenario}`", cell, " / ".join(f"{d:+.2f}" for d in seeds),
-            f"{pair.seeds_ahead} of {len(seeds)}",
-            f"{int((differences > 0).sum())} of {differences.size}")
-
-
-def paired_verdict(scenario: str, pairs: Sequence[Paired]) -> str:
-    """One line per scenario: the methods ahead of the controller (interval above 0), behind
-    it (interval below 0) and level with it, each with the seeds on which it is ahead."""
-    groups: dict[str, list[str]] = {"ahead": [], "level": [], "behind": []}
-    for pair in pairs:
-        groups[pair.side].append(
-            f"{pair.method} ({pair.seeds_ahead} of {len(pair.differences)} seeds)")
-    said = [f"{side}: {', '.join(names)}" for side, names in groups.items() if names]
-    return f"`{scenario}`: " + "; ".join(said) + "."
 
 
 def _paired_section(runs: StudyRuns, scenarios: list[str]) -> list[Block]:
@@ -817,7 +670,7 @@ def _solver_comparison(runs: StudyRuns, table, scenarios: list[str]) -> list[Blo
                if any((m, s, "net_profit") in table for s in scenarios)]
     if len(methods) < 2:
         return []
-    rows = tuple((m, *(_cell(table.get((m, s, "net_profit"), (math.nan,) * 3))
+    rows = tuple((m, *(interval_cell(table.get((m, s, "net_profit"), (math.nan,) * 3))
                        for s in scenarios)) for m in methods)
     return [
         Heading(2, "Solver comparison"),
@@ -902,7 +755,8 @@ def _data_cell(data: pd.DataFrame, scenario: str, mixture: str) -> str:
         "normalised_return"].dropna()
     if values.empty:
         return "–"
-    return f"{_fmt(values.mean())} ({_fmt(values.min())}–{_fmt(values.max())})"
+    mean, low, high = (format_number(v) for v in (values.mean(), values.min(), values.max()))
+    return f"{mean} ({low}–{high})"
 
 
 def _ladder_cell(frame: pd.DataFrame, method: str, scenario: str, mixture: str) -> str:
@@ -911,4 +765,4 @@ def _ladder_cell(frame: pd.DataFrame, method: str, scenario: str, mixture: str) 
     if found.empty:
         return "–"
     row = found.iloc[0]
-    return _cell((row["iqm"], row["low"], row["high"]))
+    return interval_cell((row["iqm"], row["low"], row["high"]))

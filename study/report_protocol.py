@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from study.document import Block, Bullets, Heading, Paragraph, Table
+from study.document import Block, Bullets, Heading, Paragraph, Table, interval_cell
+from study.paired import paired, paired_differences
 from study.results import score_matrix
 from study.stats import (
     DETECTABLE_Z,
@@ -32,8 +33,9 @@ from study.stats import (
 )
 
 if TYPE_CHECKING:
-    from study.report import StudyRuns
+    from study.study_runs import StudyRuns
 
+REFERENCE_METHOD = "OR-Tools plan"  # the optimisation reference every method is measured against
 DEFAULT_CONTROLLER = "greedy controller"
 TUNED_CONTROLLER = "greedy controller (tuned)"
 TUNING_STAGE = "greedy-tuning"
@@ -73,13 +75,11 @@ def episodes_paragraph(config: dict) -> Paragraph:
 def mean_cells(episodes: pd.DataFrame, method: str, scenario: str) -> tuple[str, str, str]:
     """Net profit's and collisions' plain means [95%] and the share of episodes with at
     least one collision: what the IQM trims away."""
-    from study.report import _cell
-
     rows = episodes[(episodes["method"] == method) & (episodes["scenario"] == scenario)]
     cells = []
     for metric in ("net_profit", "collisions"):
         scores = score_matrix(rows, metric)
-        cells.append("–" if np.isnan(scores).any() else _cell(bootstrap_mean([scores])))
+        cells.append("–" if np.isnan(scores).any() else interval_cell(bootstrap_mean([scores])))
     collisions = rows["collisions"].to_numpy(dtype=float)
     share = "–" if np.isnan(collisions).any() else f"{(collisions > 0).mean():.2f}"
     return cells[0], cells[1], share
@@ -137,8 +137,6 @@ def _validation_net_profit(tuning: dict, speed: float) -> float:
 def tuned_baseline_section(runs: StudyRuns, scenarios: Sequence[str], table) -> list[Block]:
     """The tuned controller beside the default: the chosen speeds, their validation figures
     and the test figures."""
-    from study.report import _cell
-
     rows = []
     for scenario in scenarios:
         tunings = [t for seed in runs.config["seeds"]
@@ -149,7 +147,7 @@ def tuned_baseline_section(runs: StudyRuns, scenarios: Sequence[str], table) -> 
         top = max(row["cruise_speed_mps"] for row in tunings[0]["grid"])  # the default's
         default = np.mean([_validation_net_profit(t, top) for t in tunings])
         tuned = np.mean([_validation_net_profit(t, t["chosen"]) for t in tunings])
-        test = [_cell(table.get((m, scenario, "net_profit"), (math.nan,) * 3))
+        test = [interval_cell(table.get((m, scenario, "net_profit"), (math.nan,) * 3))
                 for m in (DEFAULT_CONTROLLER, TUNED_CONTROLLER)]
         rows.append((f"`{scenario}`", _speeds_text(speeds),
                      f"{default:.2f} → {tuned:.2f}",
@@ -187,8 +185,6 @@ def power_rows(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str
     """Per scenario: the detectable difference of net profit between two learners and
     between a learner and the controller on the same episodes, and the seeds a 1-point
     difference would need (at the study's episodes per seed)."""
-    from study.report import paired_differences
-
     episodes = runs.table_episodes
     seeds, per_seed = len(runs.config["seeds"]), int(runs.config["episodes"])
     reference = controller_reference(runs.config["methods"])
@@ -256,8 +252,6 @@ def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequenc
              cruises: dict[str, list[float]]) -> list[str]:
     """One sentence per scenario on who beats whom, from the tables of this report alone
     (``cruises``: ``chosen_cruises``), so that the README can quote them checked."""
-    from study.report import REFERENCE_METHOD, paired, paired_differences
-
     episodes = runs.table_episodes
     reference = controller_reference(runs.config["methods"])
     where = episode_set(runs.config)

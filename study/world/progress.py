@@ -13,6 +13,11 @@ from typing import TextIO
 
 Clock = Callable[[], float]  # seconds, monotonic; injected so that tests need not wait
 LINE_WIDTH = 200  # characters of the line drawn (a terminal wraps what is longer)
+# How far the ETA shown may move between two redraws: within a factor of the previous one
+# less the time since (Progress.shown_eta); below ETA_FREE_S it may grow to that times the
+# factor, since the factor of a few seconds is a few seconds.
+ETA_JUMP = 1.5
+ETA_FREE_S = 10.0
 
 # Where every Progress of this process reports (done, total), set by ``reporting_to``.
 _report: Callable[[int, int], None] | None = None
@@ -27,7 +32,8 @@ class Progress:
         """``start_at``: work already done before this run (a resumed job); the rate and the
         ETA count only what this run does. ``enabled=False`` draws nothing. ``remaining``:
         the seconds left, from a model of the work (the study's); without it the ETA
-        extrapolates the rate of ``unit``s."""
+        extrapolates the rate of ``unit``s. Either way the ETA shown is smoothed between
+        redraws (``shown_eta``)."""
         self.enabled = enabled
         self.total = max(total, 1)
         self.label = label
@@ -39,6 +45,7 @@ class Progress:
         self._remaining = remaining
         self.start = clock()
         self._last_draw = -float("inf")
+        self._shown: tuple[float, float] | None = None  # (the ETA last drawn, when)
 
     def __enter__(self) -> Progress:
         self._draw(force=True)
@@ -63,7 +70,24 @@ class Progress:
 
     def line(self, note: str = "") -> str:
         """The line as it would be drawn now."""
-        elapsed = self._clock() - self.start
+        return self._line(note)[0]
+
+    def shown_eta(self, left: float | None, now: float) -> float | None:
+        """The ETA to show for the estimate ``left`` (None: unknown) at ``now``: ``left``
+        itself at the first redraw, when it is unknown and when nothing is left (0), else
+        ``left`` clipped to [p / ETA_JUMP, max(p, ETA_FREE_S) · ETA_JUMP], p being the ETA last
+        drawn less the seconds since. So one poll's outlier (a job's first report, a job that
+        ends far from its expected cost) moves the line by at most that factor, and a lasting
+        change gets there within a few redraws."""
+        if left is None or left <= 0 or self._shown is None:
+            return left
+        shown, at = self._shown
+        projected = max(shown - (now - at), 0.0)
+        return min(max(left, projected / ETA_JUMP), max(projected, ETA_FREE_S) * ETA_JUMP)
+
+    def _line(self, note: str) -> tuple[str, float | None]:
+        now = self._clock()
+        elapsed = now - self.start
         rate = (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
         if self._remaining is not None:
             left = self._remaining()
@@ -71,10 +95,11 @@ class Progress:
         else:
             left = (self.total - self.done) / rate if rate > 0 else None
             speed = f", {rate:6.2f} {self.unit}/s"
+        left = self.shown_eta(left, now)
         eta = "    ?" if left is None else f"{left:5.0f}s"
         text = (f"{self.label}: {self.done}/{self.total} {self.unit}s "
                 f"[{elapsed:5.0f}s elapsed{speed}, ETA {eta}] {note}")
-        return text[:LINE_WIDTH]
+        return text[:LINE_WIDTH], left
 
     def _draw(self, force: bool = False, note: str = "") -> None:
         if not self.enabled:
@@ -83,7 +108,10 @@ class Progress:
         if not force and now - self._last_draw < 0.2 and self.done < self.total:
             return
         self._last_draw = now
-        self.stream.write("\r" + self.line(note))
+        text, left = self._line(note)
+        if left is not None:
+            self._shown = (left, now)
+        self.stream.write("\r" + text)
         self.stream.flush()
 
 

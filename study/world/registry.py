@@ -38,6 +38,18 @@ EpisodeRunner = Callable[[ScenarioConfig, int, Sequence[int]], list[dict[str, fl
 # (scenario, study seed, {stage name: that stage's folder}) → the trained policy
 PolicyLoader = Callable[[ScenarioConfig, int, Mapping[str, Path]], Policy]
 
+# The episode the methods' prior costs were measured on: the quick study's scenarios (calm and
+# turbulent: 2 AUVs, 30 nodes, 1000 steps of 1 s), in its committed report.
+REFERENCE_EPISODE = ScenarioConfig()
+MIN_PRIOR_SCALE = 0.01  # no episode is free: a policy is loaded and stepped whatever its size
+
+
+def agent_steps_scale(scenario: ScenarioConfig) -> float:
+    """An evaluation episode's cost relative to REFERENCE_EPISODE's for a method whose cost is
+    its policy's and the simulator's work each step for each AUV: AUVs × steps."""
+    return (scenario.n_auvs * scenario.max_steps
+            / (REFERENCE_EPISODE.n_auvs * REFERENCE_EPISODE.max_steps))
+
 
 @dataclass(frozen=True)
 class MethodSpec:
@@ -59,8 +71,17 @@ class MethodSpec:
     # inputs: its evaluation jobs then get new keys and run again (docs/design.md, "Job keys").
     result_version: int = 1
     # The ETA's and the scheduler's guess of one evaluation episode's cost, in seconds, until
-    # the study has measured its own (docs/design.md, "The ETA").
+    # the study has measured its own (docs/design.md, "The ETA"): on the quick study's
+    # scenarios (REFERENCE_EPISODE), times ``prior_scale(scenario)``, an episode's cost there
+    # relative to theirs (by default its AUV-steps, ``agent_steps_scale``): use
+    # ``prior_seconds_per_episode``.
     prior_s_per_episode: float = 0.1  # the quick study's learners: 0.02-0.15 s an episode
+    prior_scale: Callable[[ScenarioConfig], float] | None = None
+
+    def prior_seconds_per_episode(self, scenario: ScenarioConfig) -> float:
+        """The prior cost of one evaluation episode of this method in ``scenario``, seconds."""
+        scale = (self.prior_scale or agent_steps_scale)(scenario)
+        return self.prior_s_per_episode * max(scale, MIN_PRIOR_SCALE)
 
     def check(self, config: ScenarioConfig) -> None:
         """``ValueError`` with one line if this method cannot run in ``config``."""

@@ -256,10 +256,10 @@ def test_a_ladder_study_reports_every_learner_on_every_mixture(tmp_path):
     stored = {j.mixture: read_metadata(Path(j.folder) / "dataset.npz")["normalised_return"]
               for j in load_results(tmp_path / "runs" / config.name).jobs.itertuples()
               if j.stage == "dataset"}
-    from study.report import _fmt
+    from study.report import format_number
 
     assert "| Data (normalised) |" in text
-    value = _fmt(stored["random"])
+    value = format_number(stored["random"])
     assert f"| `random` | {value} ({value}–{value}) |" in text  # one seed: its range is it
     assert (out / "figures" / "ladder.png").stat().st_size > 1000
     # Table I shows the learners trained on the expert mixture only: one row each.
@@ -344,7 +344,8 @@ def test_a_reward_scale_left_out_keys_maicql_and_bc_as_scale_1_and_iql_as_derive
 def test_a_result_version_changes_the_keys_of_its_jobs_and_downstream(tmp_path, monkeypatch):
     base = _keys(tiny_study(), tmp_path)
     bc = registry.get_stage("bc")
-    monkeypatch.setitem(registry._STAGES, "bc", dataclasses.replace(bc, result_version=2))
+    monkeypatch.setitem(registry._STAGES, "bc",
+                        dataclasses.replace(bc, result_version=bc.result_version + 1))
     changed = _keys(tiny_study(), tmp_path)
     assert {k for k in base if base[k] != changed[k]} == {"bc / calm / seed 0",
                                                           "evaluate BC / calm / seed 0"}
@@ -525,8 +526,12 @@ def test_results_load_as_dataframes_from_runs_and_from_the_report(finished):
     for metric in ("repair_rate", "net_profit", "normalised_score"):  # the bound: NaN repair
         assert np.allclose(merged[f"{metric}_x"], merged[f"{metric}_y"], rtol=1e-5,
                            equal_nan=True), metric
-    means = from_runs.episodes.groupby("method")["repair_rate"].mean()
-    assert means["greedy controller"] > means["random"]
+    # Every method flew the same episodes, all of them test episodes (the protocol).
+    from study.world.seeding import episode_set_of
+
+    flown = from_runs.episodes.groupby("method")["episode_seed"].apply(tuple)
+    assert flown.nunique() == 1
+    assert {episode_set_of(s) for s in from_runs.episodes["episode_seed"]} == {"test"}
     interval = from_runs.intervals("repair_rate", by=("method",))
     row = interval[interval["method"] == "greedy controller"].iloc[0]
     assert row["low"] <= row["iqm"] <= row["high"]

@@ -29,7 +29,7 @@ def test_seed_means_closer_than_their_episode_noise_give_no_between_seed_part():
 
 def test_the_detectable_difference_is_z_standard_errors():
     z = 1.959964 + 0.841621  # the normal quantiles of 97.5% and 80%, from a table
-    assert DETECTABLE_Z == pytest.approx(z, abs=1e-5)
+    assert pytest.approx(z, abs=1e-5) == DETECTABLE_Z
     part = VarianceComponents(7.0, 2.0)
     # One paired part at 2 seeds × 2 episodes: SE² = 7/2 + 2/4 = 4, SE = 2.
     assert detectable_difference([part], 2, 2) == pytest.approx(z * 2.0)

@@ -47,7 +47,7 @@ def test_the_seeds_of_different_run_seeds_and_sets_differ_and_a_shorter_list_is_
 
 
 def test_an_unknown_set_is_refused_in_one_line():
-    with pytest.raises(ValueError, match="unknown episode set 'tset'.*train, validation, test"):
+    with pytest.raises(ValueError, match=r"unknown episode set .tset.*train, validation, test"):
         episode_seeds(0, 3, "tset")
 
 

@@ -18,7 +18,7 @@ from study.world.tuning import (
 
 
 def _small():
-    return load_scenario("calm", **{"n_auvs": 2, "max_steps": 120})
+    return load_scenario("calm", n_auvs=2, max_steps=120)
 
 
 def test_the_default_grid_runs_from_half_a_metre_a_second_to_the_top_speed():
@@ -32,7 +32,7 @@ def test_the_default_grid_runs_from_half_a_metre_a_second_to_the_top_speed():
 def test_a_given_grid_gets_the_top_speed_and_refuses_a_speed_above_it():
     config = load_scenario("calm")
     assert cruise_grid(config, (1.0, 0.75)) == [0.75, 1.0, 2.0]
-    with pytest.raises(ValueError, match="cruise speed 2.5 m/s is above"):
+    with pytest.raises(ValueError, match=r"cruise speed 2\.5 m/s is above"):
         cruise_grid(config, (1.0, 2.5))
 
 
