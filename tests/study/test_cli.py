@@ -42,7 +42,7 @@ def test_study_smoke_preset_runs_end_to_end(tmp_path):
                              "repair_rate", "energy_kj", "collisions", "net_profit",
                              "normalised_score", "episodes"]
     methods = {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan", "greedy controller",
-               "random", "bound"}
+               "greedy controller (tuned)", "random", "bound"}
     assert len(rows) == len(methods) * 2  # methods × scenarios × the one seed
     assert {r["method"] for r in rows} == methods
     for row in rows:
@@ -51,7 +51,7 @@ def test_study_smoke_preset_runs_end_to_end(tmp_path):
     report = (folder / "report.md").read_text()
     assert "### Scenario `turbulent`" in report and "Table I" in report
     assert (folder / "study.toml").exists() and (folder / "scenarios" / "calm.toml").exists()
-    assert len(list((folder / "recordings").glob("*.rrd"))) == 8 * 2  # every policy × scenario
+    assert len(list((folder / "recordings").glob("*.rrd"))) == 9 * 2  # every policy × scenario
     assert not list(tmp_path.rglob("*.tmp"))
 
 
