@@ -44,9 +44,14 @@ def _plan_bound_episodes(config: ScenarioConfig, seed: int,
 MAX_BOUND_ARCS = 20_000
 
 
-def _check_bound_size(config: ScenarioConfig) -> None:
+def _bound_arcs(config: ScenarioConfig) -> int:
+    """The bound's LP variables: one per AUV and arc between damaged nodes (and the depot)."""
     damaged = config.n_damaged_at_reset
-    arcs = config.n_auvs * (damaged * damaged + damaged + 1)
+    return config.n_auvs * (damaged * damaged + damaged + 1)
+
+
+def _check_bound_size(config: ScenarioConfig) -> None:
+    damaged, arcs = config.n_damaged_at_reset, _bound_arcs(config)
     if arcs > MAX_BOUND_ARCS:
         raise ValueError(f"method 'bound': scenario '{config.name}' gives an LP of {arcs} arcs "
                          f"({config.n_auvs} AUVs x {damaged} damaged nodes), more than the "
@@ -73,11 +78,6 @@ def _plan_work(config: ScenarioConfig) -> float:
 
 def _plan_cost_scale(config: ScenarioConfig) -> float:
     return _plan_work(config) / _plan_work(REFERENCE_EPISODE)
-
-
-def _bound_arcs(config: ScenarioConfig) -> int:
-    damaged = config.n_damaged_at_reset
-    return config.n_auvs * (damaged * damaged + damaged + 1)
 
 
 def _bound_cost_scale(config: ScenarioConfig) -> float:

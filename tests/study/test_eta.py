@@ -25,16 +25,9 @@ from study.executors import MIN_LEFT_S, POLL_S, Schedule, run_graph
 from study.world.config import load_scenario
 from study.world.progress import ETA_FREE_S, ETA_JUMP, Progress
 from study.world.registry import get_method, get_stage
+from tests.study.fakes import FakeClock, FakeJob
 
 REPORT_EVERY_S = 1.0  # a job writes its steps at most once a second (reporting_to)
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 @dataclass(frozen=True)
@@ -254,27 +247,10 @@ def test_consecutive_etas_never_jump_more_than_the_bound(run):
 
 # ------------------------------------------------------------------ the parts, one by one
 
-@dataclass(frozen=True)
-class Job:
-    key: str
-    work: int
-    prior_s_per_unit: float
-    cost_group: str
-    needs: tuple[str, ...] = ()
-
-    @property
-    def label(self) -> str:
-        return self.key
-
-    @property
-    def stage(self) -> str:
-        return self.cost_group
-
-
 def test_a_first_report_of_a_few_steps_moves_the_remaining_time_little():
     clock = FakeClock()
     reports: dict[str, tuple[int, int]] = {}
-    job = Job("gail", 10_000, 0.01, "gail")  # 100 s expected
+    job = FakeJob("gail", "gail", 10_000, 0.01)  # 100 s expected
     schedule = Schedule([job], 2, clock, progress_of=lambda j: reports.get(j.key))
     schedule.start(job)
     clock.now = 10.0  # started up (imports, warm-up), then one step reported
@@ -290,7 +266,7 @@ def test_a_first_report_of_a_few_steps_moves_the_remaining_time_little():
 def test_a_job_past_its_expected_cost_still_has_time_left():
     clock = FakeClock()
     reports: dict[str, tuple[int, int]] = {}
-    first, second = Job("plan-0", 10, 3.0, "plan"), Job("plan-1", 10, 3.0, "plan")
+    first, second = FakeJob("plan-0", "plan", 10, 3.0), FakeJob("plan-1", "plan", 10, 3.0)
     schedule = Schedule([first, second], 1, clock, progress_of=lambda j: reports.get(j.key))
     schedule.start(first)
     clock.now = 90.0  # three times its 30 s prior, no report
@@ -305,15 +281,15 @@ def test_a_job_past_its_expected_cost_still_has_time_left():
 
 def test_the_pace_leaves_out_a_job_far_off_its_prior():
     clock = FakeClock()
-    jobs = [Job("expert", 100, 1.0, "expert"), Job("plan", 10, 1.0, "plan"),
-            Job("gail", 100, 1.0, "gail")]
+    jobs = [FakeJob("expert", "expert", 100, 1.0), FakeJob("plan", "plan", 10, 1.0),
+            FakeJob("gail", "gail", 100, 1.0)]
     schedule = Schedule(jobs, 2, clock)
     schedule.start(jobs[0])
     schedule.start(jobs[1])
     clock.now = 100.0  # the plan 10x its prior: its prior misjudged it, not the machine
     schedule.end(jobs[1], None)
     assert schedule.pace() == 1.0
-    assert schedule.seconds_per_unit(Job("plan-2", 10, 1.0, "plan")) == 10.0  # measured
+    assert schedule.seconds_per_unit(FakeJob("plan-2", "plan", 10, 1.0)) == 10.0  # measured
     clock.now = 120.0
     schedule.end(jobs[0], None)
     assert schedule.pace() == 1.2  # the expert alone
@@ -322,9 +298,9 @@ def test_the_pace_leaves_out_a_job_far_off_its_prior():
 
 def test_a_cheap_first_job_of_a_group_not_yet_measured_starts_first():
     clock = FakeClock()
-    jobs = [Job(f"expert-{i}", 100, 1.0, "expert") for i in range(3)]
-    jobs += [Job(f"bound-{i}", 10, 0.2, "bound") for i in range(3)]  # 2 s each
-    jobs += [Job(f"plan-{i}", 10, 3.0, "plan") for i in range(3)]  # 30 s: over 5% of the ETA
+    jobs = [FakeJob(f"expert-{i}", "expert", 100, 1.0) for i in range(3)]
+    jobs += [FakeJob(f"bound-{i}", "bound", 10, 0.2) for i in range(3)]  # 2 s each
+    jobs += [FakeJob(f"plan-{i}", "plan", 10, 3.0) for i in range(3)]  # 30 s: over 5% of the ETA
     schedule = Schedule(jobs, 2, clock)
     assert schedule.eta_s() == (300 + 6 + 90) / 2
     # One bound job measures its group for the ETA (one, not three), and the longest chain

@@ -5,35 +5,10 @@ timed."""
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
 
 from study.executors import Schedule, run_graph
 from study.world.progress import Progress, read_progress, reporting_to
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
-@dataclass(frozen=True)
-class FakeJob:
-    key: str
-    stage: str
-    work: int
-    prior_s_per_unit: float
-    needs: tuple[str, ...] = ()
-
-    @property
-    def label(self) -> str:
-        return self.key
-
-    @property
-    def cost_group(self) -> str:
-        return self.stage
+from tests.study.fakes import FakeClock, FakeJob
 
 
 class SimulatedBackend:
