@@ -38,7 +38,14 @@ from pathlib import Path
 from typing import Any
 
 from study.executors import SerialBackend, run_graph
-from study.pipeline import Job, StudyConfig, build_jobs, load_study, run_job
+from study.pipeline import (
+    Job,
+    StudyConfig,
+    build_jobs,
+    evaluation_cost_group,
+    load_study,
+    run_job,
+)
 
 # The budget setting of each stage, its small probe and how many units the large probe adds
 # at most (--quick: half). SAC learns only after 5000 random joint transitions, so both expert
@@ -171,7 +178,8 @@ def in_training_evaluation_s(job: Job, rates: Mapping[str, Rate]) -> float:
     if not every or job.stage not in OFFLINE_METHODS:
         return 0.0
     evaluations = max(0, job.work // every - 1)
-    per_episode = rates[f"evaluate {OFFLINE_METHODS[job.stage]}"].s_per_unit
+    group = evaluation_cost_group(OFFLINE_METHODS[job.stage], job.spec["scenario_source"])
+    per_episode = rates[group].s_per_unit
     return evaluations * int(settings.get("eval_episodes", 10)) * per_episode
 
 

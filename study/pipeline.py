@@ -293,9 +293,15 @@ class Job:
     @property
     def cost_group(self) -> str:
         """The jobs whose work units cost alike: a stage's, or one method's evaluations."""
-        if isinstance(self.context, EvaluationContext):  # a method's cost differs by scenario
-            return f"evaluate {self.context.method} / {self.spec['scenario_source']}"
+        if isinstance(self.context, EvaluationContext):
+            return evaluation_cost_group(self.context.method, self.spec["scenario_source"])
         return self.stage
+
+
+def evaluation_cost_group(method: str, scenario: str) -> str:
+    """The cost group of a method's evaluations in one scenario (a method's cost per episode
+    differs by scenario: the plan's by 10× between ``calm`` and ``fleet``)."""
+    return f"evaluate {method} / {scenario}"
 
 
 def _digest(spec: dict[str, Any]) -> str:

@@ -21,7 +21,7 @@ from benchmarks.stages import (
     project,
     table,
 )
-from study.pipeline import build_jobs, load_study
+from study.pipeline import build_jobs, evaluation_cost_group, load_study
 
 
 def test_two_probes_give_the_rate_and_the_fixed_cost():
@@ -72,8 +72,8 @@ def _rates(jobs) -> dict[str, Rate]:
 def test_offline_learners_pay_for_their_evaluations_every_eval_every_steps(tmp_path: Path):
     jobs = build_jobs(load_study("paper"), tmp_path)
     rates = _rates(jobs)
-    rates["evaluate MAICQL"] = Rate(1.5, 0.0)  # 1.5 s an episode
     maicql = next(j for j in jobs if j.stage == "maicql")
+    rates[evaluation_cost_group("MAICQL", maicql.spec["scenario_source"])] = Rate(1.5, 0.0)
     # 100k steps, an evaluation of 10 episodes every 5000: 19 before the last one.
     assert in_training_evaluation_s(maicql, rates) == pytest.approx(19 * 10 * 1.5)
     expert = next(j for j in jobs if j.stage == "expert")
