@@ -51,6 +51,7 @@ from study.pipeline import (
 # at most (--quick: half). SAC learns only after 5000 random joint transitions, so both expert
 # probes are past that, and the rate is the learning one.
 PROBES: dict[str, tuple[str, int, int]] = {
+    "greedy-tuning": ("episodes", 2, 8),  # validation episodes per cruise speed
     "expert": ("steps", 6_000, 3_000),
     "gail": ("steps", 6_000, 3_000),
     "dataset": ("episodes", 4, 8),
