@@ -262,5 +262,23 @@ def run(quick: bool = False, preset: str = "paper") -> None:
     rates = measure(config, quick)
     with tempfile.TemporaryDirectory() as tmp:
         jobs = build_jobs(config, Path(tmp))
+    for measured in rates.values():
+        measured.update(other_scenarios(jobs, measured, config.scenarios[0]))
     print(table(jobs, rates, int(machine["cores"])))
+
+
+def other_scenarios(jobs: Sequence[Job], rates: Mapping[str, Rate],
+                    probed: str) -> dict[str, Rate]:
+    """The probes run the preset's first scenario only: each other scenario's evaluations are
+    projected at the rate measured for the same method there (close for scenarios of one size,
+    as calm and turbulent; a scenario of another size needs its own probe, ``--preset`` with
+    it first)."""
+    found = {}
+    for job in jobs:
+        method = getattr(job.context, "method", None)
+        if method is not None and job.cost_group not in rates:
+            same = rates.get(evaluation_cost_group(method, probed))
+            if same is not None:
+                found[job.cost_group] = same
+    return found
 
