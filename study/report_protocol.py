@@ -180,6 +180,12 @@ def _components(episodes: pd.DataFrame, method: str, scenario: str) -> VarianceC
     return variance_components(score_matrix(rows, "net_profit"))
 
 
+def _mean_components(parts: Sequence[VarianceComponents]) -> VarianceComponents:
+    """The typical method's components: each level's variance averaged over the methods."""
+    return VarianceComponents(float(np.mean([p.between_seeds for p in parts])),
+                              float(np.mean([p.within_seed for p in parts])))
+
+
 def power_rows(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str]
                ) -> list[tuple[str, ...]]:
     """Per scenario: the detectable difference of net profit between two learners and
@@ -195,8 +201,7 @@ def power_rows(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str
         if not present:
             continue
         parts = [_components(episodes, m, scenario) for m in present]
-        typical = VarianceComponents(float(np.mean([p.between_seeds for p in parts])),
-                                     float(np.mean([p.within_seed for p in parts])))
+        typical = _mean_components(parts)
         pair = [typical, typical]  # two independently trained learners
         differences = [paired_differences(episodes, m, reference, scenario) for m in present]
         paired_parts = [variance_components(d) for d in differences if d is not None]
@@ -205,9 +210,7 @@ def power_rows(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[str
                  f"{detectable_difference(pair, seeds, per_seed):.2f}",
                  f"{seeds_needed(pair, per_seed, ONE_POINT)}"]
         if paired_parts:
-            paired_typical = VarianceComponents(
-                float(np.mean([p.between_seeds for p in paired_parts])),
-                float(np.mean([p.within_seed for p in paired_parts])))
+            paired_typical = _mean_components(paired_parts)
             cells += [f"{detectable_difference([paired_typical], seeds, per_seed):.2f}",
                       f"{seeds_needed([paired_typical], per_seed, ONE_POINT)}"]
         else:
