@@ -242,10 +242,10 @@ def train_offline(algo: str) -> Callable[[StageContext], None]:
 def offline_policy(stage: str) -> Callable[[ScenarioConfig, int, Mapping[str, Path]], Policy]:
     def load(config: ScenarioConfig, seed: int, inputs: Mapping[str, Path]) -> Policy:
         from rl.offline import load_trained_policy
-        from study.world.core import NodeRepairCore
+        from study.world.core import ObservationLayout, action_size
 
-        obs_dim = NodeRepairCore(config, 1).layout.size
-        return load_trained_policy(inputs[stage], config.n_auvs, obs_dim)
+        return load_trained_policy(inputs[stage], config.n_auvs,
+                                   ObservationLayout.of(config).size, action_size(config))
 
     return load
 

@@ -52,7 +52,7 @@ class ExpertPolicy:
         self.rng = np.random.default_rng(seed)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
-        actions = np.empty((*observations.shape[:2], 2))
+        actions = np.empty((*observations.shape[:2], self.models[0].action_space.shape[0]))
         for j, model in enumerate(self.models):
             actions[:, j] = model.predict(observations[:, j], deterministic=self.deterministic)[0]
         if self.noise_std > 0:

@@ -47,7 +47,7 @@ from rl.device import resolve_device
 from rl.expert import ExpertPolicy, export_expert, file_sha256, load_models, weights_sha256
 from study.world import seeding
 from study.world.config import ScenarioConfig, load_scenario
-from study.world.core import NodeRepairCore, ObservationLayout
+from study.world.core import NodeRepairCore, ObservationLayout, action_size
 from study.world.evaluate import RewardRelabel, relabelled_step
 from study.world.io import csv_text, write_text_atomic
 from study.world.metrics import METRIC_NAMES, episode_metrics
@@ -63,8 +63,9 @@ LOGGED = ("episode_return", "repair_rate", "energy_kj", "collisions", "net_profi
 
 
 def _spaces(scenario: ScenarioConfig) -> tuple[spaces.Box, spaces.Box]:
-    dim = NodeRepairCore(scenario, 1).layout.size
-    return (spaces.Box(-1.0, 1.0, (dim,), np.float32), spaces.Box(-1.0, 1.0, (2,), np.float32))
+    core = NodeRepairCore(scenario, 1)
+    return (spaces.Box(-1.0, 1.0, (core.layout.size,), np.float32),
+            spaces.Box(-1.0, 1.0, (core.action_size,), np.float32))
 
 
 class MAISACTrainer:
@@ -85,6 +86,7 @@ class MAISACTrainer:
         self.core = NodeRepairCore(self.scenario, config.n_worlds)
         self.n_auvs = self.scenario.n_auvs
         self._scripted = GreedyController(self.scenario, cruise_speed=config.warmup_cruise_mps)
+        self.action_size = action_size(self.scenario)
         self.steps_done = 0  # joint transitions, all worlds together
         self.episodes_done = 0
         self.curve: list[dict[str, float]] = []
@@ -147,12 +149,12 @@ class MAISACTrainer:
 
     def _act(self, observations: np.ndarray) -> np.ndarray:
         if self.steps_done < self.config.sac.learning_starts:
-            shape = (*observations.shape[:2], 2)
+            shape = (*observations.shape[:2], self.action_size)
             if self.config.warmup == "greedy":  # demonstrations of the scripted controller
                 noise = self.warmup_actions.normal(0.0, self.config.warmup_noise, size=shape)
                 return np.clip(self._scripted.act(observations) + noise, -1.0, 1.0)
             return self.warmup_actions.uniform(-1.0, 1.0, size=shape)
-        actions = np.empty((*observations.shape[:2], 2))
+        actions = np.empty((*observations.shape[:2], self.action_size))
         for j, model in enumerate(self.models):
             actions[:, j] = model.predict(observations[:, j], deterministic=False)[0]
         return actions

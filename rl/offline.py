@@ -218,15 +218,15 @@ class NodeRepairEvaluator:
     """The study's evaluation protocol in the node-repair world (all episodes at once)."""
 
     def __init__(self, scenario: ScenarioConfig, data: OfflineData, seed: int) -> None:
-        from study.world.core import ACTION_SIZE, NodeRepairCore
+        from study.world.core import ObservationLayout, action_size
 
-        dim = NodeRepairCore(scenario, 1).layout.size
+        dim, act_dim = ObservationLayout.of(scenario).size, action_size(scenario)
         found = (data.n_agents, data.observations.shape[2], data.actions.shape[2])
-        if found != (scenario.n_auvs, dim, ACTION_SIZE):
+        if found != (scenario.n_auvs, dim, act_dim):
             raise OfflineDataError(
                 f"{data.source} does not match scenario '{scenario.name}': dataset has "
                 f"{found[0]} agents with {found[1]} observations and {found[2]} actions, the "
-                f"scenario {scenario.n_auvs} AUVs with {dim} and {ACTION_SIZE}")
+                f"scenario {scenario.n_auvs} AUVs with {dim} and {act_dim}")
         self.scenario, self.seed = scenario, seed
 
     def __call__(self, learner: Learner, episodes: int) -> dict[str, float]:
@@ -253,7 +253,7 @@ class LearnerPolicy:
 
 
 def load_trained_policy(run_dir: Path, n_agents: int, obs_dim: int,
-                        act_dim: int = 2) -> LearnerPolicy:
+                        act_dim: int) -> LearnerPolicy:
     """The final policy of a finished ``train-offline`` run (``learner.pt``), for evaluation,
     on the CPU whatever device it trained on (the study evaluates there)."""
     run_dir = Path(run_dir)

@@ -24,6 +24,7 @@ from rl.dataset.replay import replay_episodes
 from rl.dataset.rollouts import rollout
 from rl.dataset.schema import FORMAT, VERSION, Dataset, DatasetError, pad_and_join
 from study.world.config import ScenarioConfig, load_scenario, scenario_to_toml
+from study.world.core import action_size
 from study.world.evaluate import evaluate, mean_metrics
 from study.world.policies import Policy, RandomPolicy
 from study.world.seeding import episode_seeds
@@ -43,8 +44,14 @@ MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "replay": (("replay", 1.0),),
     "medium-replay": (("medium-replay", 1.0),),
     "medium-expert": (("medium", 0.5), ("expert", 0.5)),
+    # The optimiser as the teacher (environment v5: its decisions are scores in the learners'
+    # own action space), alone, with its actions noised, and half with the expert's.
+    "plan": (("plan", 1.0),),
+    "plan-noisy": (("plan-noisy", 1.0),),
+    "plan-expert": (("plan", 0.5), ("expert", 0.5)),
 }
 MEDIUM_SOURCES = ("medium", "medium-replay")
+TEACHER = "OR-Tools plan"  # the registered method the plan mixtures record
 MIXTURE_NOTES = {  # for people: what each mixture's episodes are
     "expert": "the trained expert's sampled actions, as SAC explores",
     "expert-deterministic": "the trained expert's deterministic actions, the ones it is "
@@ -55,6 +62,9 @@ MIXTURE_NOTES = {  # for people: what each mixture's episodes are
     "replay": "the expert's own replay buffer, its most recent complete episodes",
     "medium-replay": "ε falling from 1 to the medium policy's, an agent improving up to medium",
     "medium-expert": "half medium, half expert",
+    "plan": f"the {TEACHER} method (it re-plans from where the AUVs are after each failure)",
+    "plan-noisy": f"the {TEACHER} method's actions plus Gaussian noise σ = {NOISE_STD}",
+    "plan-expert": f"half the {TEACHER} method's, half the expert's",
 }
 
 
@@ -80,6 +90,24 @@ class EpsilonRandomPolicy:
         replace = self.rng.random(actions.shape[:-1]) < self.epsilon
         random_actions = self.rng.uniform(-1.0, 1.0, size=actions.shape)
         return np.where(replace[..., None], random_actions, actions)
+
+
+class NoisyPolicy:
+    """``base``'s actions plus Gaussian noise of standard deviation ``std``, clipped to the
+    action box (its own seeded generator); ``on_reset`` passes through to ``base``."""
+
+    def __init__(self, base: Policy, std: float, seed: int) -> None:
+        self.base = base
+        self.std = std
+        self.rng = np.random.default_rng(seed)
+
+    def on_reset(self, core):
+        on_reset = getattr(self.base, "on_reset", None)
+        return None if on_reset is None else on_reset(core)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        actions = np.asarray(self.base.act(observations), dtype=float)
+        return np.clip(actions + self.rng.normal(0.0, self.std, size=actions.shape), -1.0, 1.0)
 
 
 def normalised_score(value: ArrayOrFloat, random_return: ArrayOrFloat,
@@ -148,7 +176,8 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     seeds_all = episode_seeds(seed, episodes, "train")
     reference_seeds = episode_seeds(seed, min(episodes, 10), "validation")
     expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
-    random_return = mean_metrics(evaluate(config, RandomPolicy(seed), reference_seeds))
+    random_return = mean_metrics(evaluate(config, RandomPolicy(seed, action_size(config)),
+                                          reference_seeds))
     references = {"expert": expert_return["cumulative_reward"],
                   "random": random_return["cumulative_reward"]}
     medium_epsilon, medium_score = (
@@ -191,7 +220,7 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
             policy = EpsilonRandomPolicy(ExpertPolicy(models), medium_epsilon, seed)
             note = {"epsilon": medium_epsilon, "medium_normalised_return": medium_score}
         else:
-            policy, note = _source_policy(source, models, seed)
+            policy, note = _source_policy(source, models, seed, config)
         parts.append(rollout(config, policy, seeds, max_worlds, reward_relabel))
         described.append({"source": source, "episodes": count, **note})
     arrays = pad_and_join(parts)
@@ -262,7 +291,7 @@ def _load_models(folder: Path) -> list:
                            f"{detail})") from None
 
 
-def _source_policy(source: str, models: list, seed: int):
+def _source_policy(source: str, models: list, seed: int, config: ScenarioConfig):
     from rl.expert import ExpertPolicy
 
     if source == "expert":
@@ -273,7 +302,15 @@ def _source_policy(source: str, models: list, seed: int):
         return ExpertPolicy(models, deterministic=True, noise_std=NOISE_STD, seed=seed), {
             "noise_std": NOISE_STD}
     if source == "random":
-        return RandomPolicy(seed), {}
+        return RandomPolicy(seed, action_size(config)), {}
+    if source in ("plan", "plan-noisy"):
+        # Through the registry: the solvers register the method, rl does not import them.
+        from study.world.registry import get_method
+
+        teacher = get_method(TEACHER).policy(config, seed)
+        if source == "plan":
+            return teacher, {"teacher": TEACHER}
+        return NoisyPolicy(teacher, NOISE_STD, seed), {"teacher": TEACHER, "noise_std": NOISE_STD}
     raise DatasetError(f"unknown source '{source}'")
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from rl.dataset.schema import FORMAT, READABLE_VERSIONS, TERM_KEYS, VERSION, Dataset, DatasetError
-from study.world.core import ACTION_SIZE, SPACE_BOUNDS, ObservationLayout
+from study.world.core import SPACE_BOUNDS, spaces_mismatch
 from study.world.io import atomic_file
 
 
@@ -93,12 +93,9 @@ def _check_contents(path: Path, arrays: dict[str, np.ndarray], metadata: dict[st
     agents = metadata.get("n_agents", N)
     if agents != N:
         raise DatasetError(f"{path}: arrays of {N} agents, the metadata says {agents}")
-    if A != ACTION_SIZE:
-        raise DatasetError(f"{path}: actions of size {A}, the node-repair world's are of size "
-                           f"{ACTION_SIZE}")
-    if ObservationLayout(N).size != D:
-        raise DatasetError(f"{path}: observations of size {D}, the node-repair world's with "
-                           f"{N} AUVs are of size {ObservationLayout(N).size}")
+    mismatch = spaces_mismatch(N, D, A)
+    if mismatch:
+        raise DatasetError(f"{path}: {mismatch}")
     low, high = SPACE_BOUNDS
     for key in ("observations", "actions", "rewards", *TERM_KEYS):
         value = arrays[key]

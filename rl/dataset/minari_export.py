@@ -112,7 +112,7 @@ def _write_minari(dataset: Dataset, ids: list[str]) -> None:
     a = dataset.arrays
     D = a["observations"].shape[-1]
     obs_space = gym.spaces.Box(-1.0, 1.0, (D,), np.float32)
-    act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (a["actions"].shape[-1],), np.float32)
     for j, dataset_id in enumerate(ids):
         episodes = []
         for e in range(dataset.n_episodes):

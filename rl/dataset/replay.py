@@ -39,7 +39,7 @@ def replay_episodes(buffer_paths: list[Path], episodes: int) -> dict[str, np.nda
         raise DatasetError(f"{buffer_paths[0]}: the replay buffer holds no complete episode")
     T = max(len(rows_) for _, _, rows_ in chosen)
     E, N, D = len(chosen), len(buffers), first.observations.shape[-1]
-    out = empty_episodes(E, T, N, D, terms_known=False)
+    out = empty_episodes(E, T, N, D, terms_known=False, A=first.actions.shape[-1])
     for e, (_, w, rows_) in enumerate(chosen):
         L = len(rows_)
         out["lengths"][e] = L

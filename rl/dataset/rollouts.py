@@ -32,7 +32,8 @@ def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int],
     out: dict[str, np.ndarray] = {}
 
     def start(core: NodeRepairCore, observations: np.ndarray) -> None:
-        out.update(empty_episodes(E, T, N, observations.shape[-1], terms_known=True))
+        out.update(empty_episodes(E, T, N, observations.shape[-1], terms_known=True,
+                                  A=core.action_size))
         out["episode_seeds"][:] = seeds
         out["observations"][:, 0] = observations
 

@@ -51,12 +51,14 @@ class Dataset:
         }
 
 
-def empty_episodes(E: int, T: int, N: int, D: int, terms_known: bool) -> dict[str, np.ndarray]:
-    """Zeroed arrays of the dataset layout; reward terms NaN and seeds −1 unless known."""
+def empty_episodes(E: int, T: int, N: int, D: int, terms_known: bool,
+                   A: int = 2) -> dict[str, np.ndarray]:
+    """Zeroed arrays of the dataset layout (A numbers an action); reward terms NaN and seeds
+    −1 unless known."""
     fill = 0.0 if terms_known else np.nan
     return {
         "observations": np.zeros((E, T + 1, N, D), np.float32),
-        "actions": np.zeros((E, T, N, 2), np.float32),
+        "actions": np.zeros((E, T, N, A), np.float32),
         "rewards": np.zeros((E, T, N), np.float32),
         **{key: np.full((E, T, N), fill, np.float32) for key in TERM_KEYS},
         "terminations": np.zeros((E, T), bool),

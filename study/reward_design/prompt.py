@@ -25,7 +25,7 @@ def _g(value: float) -> str:
 
 
 def system_message(config: ScenarioConfig) -> str:
-    layout = ObservationLayout(config.n_auvs)
+    layout = ObservationLayout.of(config)
     observation = "\n".join(  # the layout's own table of slots (study.world.core)
         f"- {name} (index {_index(getattr(layout, name))}): {text}"
         for name, _, text in ObservationLayout.slots())

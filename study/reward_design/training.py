@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from study.world.config import ScenarioConfig, StrictModel
-from study.world.core import REWARD_TERMS
+from study.world.core import REWARD_TERMS, action_size
 from study.world.policies import GreedyController, RandomPolicy
 from study.world.rewards.relabel import CandidateRewardHook, RewardFunction
 from study.world.rewards.state import Rollout, concatenate, record_rollout
@@ -47,7 +47,7 @@ def probe_rollouts(config: ScenarioConfig, episodes: int, seed: int) -> Rollout:
     transitions on which a candidate is first checked and described."""
     greedy_seeds, random_seeds = probe_episode_seeds(seed, episodes)
     greedy = record_rollout(config, GreedyController(config), greedy_seeds)
-    random = record_rollout(config, RandomPolicy(seed), random_seeds)
+    random = record_rollout(config, RandomPolicy(seed, action_size(config)), random_seeds)
     return Rollout(state=concatenate([greedy.state, random.state]),
                    rewards=np.concatenate([greedy.rewards, random.rewards]),
                    terms={k: np.concatenate([greedy.terms[k], random.terms[k]])

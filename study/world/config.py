@@ -101,6 +101,15 @@ class AUVConfig(StrictModel):
         "action commands it as always (v3); 'hold', it holds station, its action ignored, as "
         "while repairing: the paper's energy (Eq. 8) has an AUV only travel between fault nodes "
         "and hover at them (docs/model.md, 'Idle AUVs')")
+    assignment: Literal["allocator", "scores"] = Field(
+        "allocator", description="who decides which node each AUV goes to (environment v5): "
+        "'allocator', the scenario's allocator each step from Eq. 2's priorities (v4); "
+        "'scores', each AUV's action adds one score per candidate node it observes (the "
+        "`auv.candidates` open nodes of highest Eq. 2 priority for it, its current target "
+        "first) and the allocator turns the team's scores into an assignment that satisfies "
+        "Eqs. 12-13 (docs/model.md, 'The learned assignment')")
+    candidates: int = Field(8, ge=1, le=32, description="K, the candidate nodes each AUV "
+                            "observes and scores under `auv.assignment = 'scores'`")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(
@@ -116,6 +125,10 @@ class AUVConfig(StrictModel):
             raise ValueError("auv.speed_min_mps must be <= auv.speed_max_mps")
         if self.collision_distance_m > self.safety_distance_m:
             raise ValueError("auv.collision_distance_m must be <= auv.safety_distance_m")
+        if self.assignment == "scores" and self.action_frame != "target":
+            # The scores pick the target at the start of the step, after the observation:
+            # only a motion read relative to that target means the same whichever one wins.
+            raise ValueError("auv.assignment = 'scores' needs auv.action_frame = 'target'")
         return self
 
 

@@ -49,9 +49,11 @@ from study.world.ocean import CurrentField, current_at
 from study.world.threads import run_in_chunks
 
 REWARD_TERMS = ("energy", "repair", "collision", "priority")
-# Each agent's spaces (study.world.env, study.world.gym_env): an action is ACTION_SIZE numbers,
-# and every entry of an action or an observation lies within SPACE_BOUNDS.
-ACTION_SIZE = 2
+# Each agent's spaces (study.world.env, study.world.gym_env): an action is MOTION_SIZE numbers
+# (the motion command), then under ``auv.assignment = "scores"`` one score per candidate node
+# (``action_size``); every entry of an action or an observation lies within SPACE_BOUNDS.
+MOTION_SIZE = 2
+ACTION_SIZE = MOTION_SIZE  # the action of the allocator mode (environment v0-v4)
 SPACE_BOUNDS = (-1.0, 1.0)
 ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
 
@@ -83,23 +85,63 @@ OBSERVATION_SLOTS: tuple[tuple[str, int, str], ...] = (
 )
 
 
+# Under ``auv.assignment = "scores"`` (v5) the observation ends with K candidate rows, one per
+# node the AUV may score, each of these slots in order. Row 0 is the AUV's current target when
+# it has one; the others are the open nodes (damaged, nobody repairing them) of highest Eq. 2
+# priority for this AUV, best first. A row without a node is all zeros.
+CANDIDATE_SLOTS: tuple[tuple[str, int, str], ...] = (
+    ("valid", 1, "1 if the row holds a node"),
+    ("direction", 2, "unit vector towards the node"),
+    ("distance", 1, "distance to the node / region diagonal"),
+    ("priority", 1, "Eq. 2's priority Q for this AUV, as Q / (1 + |Q|)"),
+    ("backlog", 1, "the node's backlog fraction 1 − θ/θ_max"),
+    ("deficit", 1, "the node's transmission deficit 1 − ℓ/ℓ_max"),
+    ("claimed", 1, "1 if another AUV has the node as its target"),
+    ("nearest_other", 1, "the nearest other free AUV's distance to it / diagonal (1: none)"),
+)
+CANDIDATE_SIZE = sum(width for _, width, _ in CANDIDATE_SLOTS)
+
+
 class ObservationLayout:
     """Where each quantity sits in an AUV's observation vector (all entries in [-1, 1]).
 
     One class attribute per entry of ``OBSERVATION_SLOTS``: a slice for a slot of several
     numbers, an index for one (``position = slice(0, 2)``, ``has_target = 8``, ...); then
     ``others_start``, where the other AUVs' offsets begin, 2 each, in agent order (/ the
-    region diagonal, or / (d + d_s) with ``auv.others_offsets = "squashed"``).
+    region diagonal, or / (d + d_s) with ``auv.others_offsets = "squashed"``); then, with
+    ``n_candidates`` > 0, that many candidate rows of ``CANDIDATE_SIZE`` from
+    ``candidates_start`` (``candidate(k, slot)`` says where a slot of row k sits).
     """
 
     others_start: int
 
-    def __init__(self, n_auvs: int) -> None:
+    def __init__(self, n_auvs: int, n_candidates: int = 0) -> None:
         self.n_auvs = n_auvs
+        self.n_candidates = n_candidates
+
+    @classmethod
+    def of(cls, config: ScenarioConfig) -> ObservationLayout:
+        """The layout of a scenario's observations (its AUVs, and its candidates if any)."""
+        return cls(config.n_auvs, candidate_count(config))
+
+    @property
+    def candidates_start(self) -> int:
+        return self.others_start + 2 * (self.n_auvs - 1)
 
     @property
     def size(self) -> int:
-        return self.others_start + 2 * (self.n_auvs - 1)
+        return self.candidates_start + CANDIDATE_SIZE * self.n_candidates
+
+    def candidate(self, k: int, slot: str) -> slice | int:
+        """Where ``slot`` of candidate row k sits (a slice for a slot of several numbers)."""
+        base = self.candidates_start + CANDIDATE_SIZE * k + _CANDIDATE_OFFSETS[slot]
+        width = dict((name, w) for name, w, _ in CANDIDATE_SLOTS)[slot]
+        return slice(base, base + width) if width > 1 else base
+
+    def candidate_slots(self, slot: str) -> np.ndarray:
+        """The indices of ``slot`` (its first number) in every candidate row: [K]."""
+        first = self.candidates_start + _CANDIDATE_OFFSETS[slot]
+        return first + CANDIDATE_SIZE * np.arange(self.n_candidates)
 
     @classmethod
     def slots(cls) -> list[tuple[str, slice | int, str]]:
@@ -120,6 +162,31 @@ def _build_layout() -> None:
 
 
 _build_layout()
+_CANDIDATE_OFFSETS = {name: sum(w for _, w, _ in CANDIDATE_SLOTS[:i])
+                      for i, (name, _, _) in enumerate(CANDIDATE_SLOTS)}
+
+
+def candidate_count(config: ScenarioConfig) -> int:
+    """K, the candidate rows of an observation and scores of an action (0: allocator mode)."""
+    return config.auv.candidates if config.auv.assignment == "scores" else 0
+
+
+def action_size(config: ScenarioConfig) -> int:
+    """The numbers of one AUV's action: the motion command, then one score per candidate."""
+    return MOTION_SIZE + candidate_count(config)
+
+
+def spaces_mismatch(n_auvs: int, obs_dim: int, act_dim: int) -> str | None:
+    """Why observations of ``obs_dim`` and actions of ``act_dim`` numbers are not those of a
+    node-repair world of ``n_auvs`` AUVs (in either assignment mode); None if they are."""
+    n_candidates = act_dim - MOTION_SIZE
+    if n_candidates < 0:
+        return f"actions of size {act_dim}, the node-repair world's are of size >= {MOTION_SIZE}"
+    expected = ObservationLayout(n_auvs, n_candidates).size
+    if obs_dim != expected:
+        return (f"observations of size {obs_dim}, the node-repair world's with {n_auvs} AUVs "
+                f"and actions of size {act_dim} are of size {expected}")
+    return None
 
 
 def _offset(name: str) -> int:
@@ -144,6 +211,14 @@ _O_TIME_LEFT = _offset("time_left")
 _O_TARGET_DIRECTION = _offset("target_direction")
 _O_TARGET_DISTANCE = _offset("target_distance")
 _O_OTHERS = ObservationLayout.others_start
+_C_VALID = _CANDIDATE_OFFSETS["valid"]
+_C_DIRECTION = _CANDIDATE_OFFSETS["direction"]
+_C_DISTANCE = _CANDIDATE_OFFSETS["distance"]
+_C_PRIORITY = _CANDIDATE_OFFSETS["priority"]
+_C_BACKLOG = _CANDIDATE_OFFSETS["backlog"]
+_C_DEFICIT = _CANDIDATE_OFFSETS["deficit"]
+_C_CLAIMED = _CANDIDATE_OFFSETS["claimed"]
+_C_NEAREST_OTHER = _CANDIDATE_OFFSETS["nearest_other"]
 
 
 class WorldArrays(NamedTuple):
@@ -173,6 +248,7 @@ class WorldArrays(NamedTuple):
     team_repair_rate: np.ndarray  # [B] Σ_j μ_j after the last step
     open_nodes: np.ndarray  # [B, M] indices of the damaged nodes nobody is repairing, first
     open_count: np.ndarray  # [B] how many entries of open_nodes are valid
+    candidates: np.ndarray  # [B, N, K] the nodes of each AUV's candidate rows, -1 for none
 
 
 # What the compiled step reads of a scenario: (kernel name, type, source), one row per constant.
@@ -194,6 +270,9 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("squashed_others", bool, lambda c: c.auv.others_offsets == "squashed"),
     # An AUV without a target holds station (True, v4) or is commanded by its action.
     ("idle_hold", bool, lambda c: c.auv.idle == "hold"),
+    # The AUVs' scores pick the targets (True, v5), or the allocator from Eq. 2 alone.
+    ("score_assignment", bool, lambda c: c.auv.assignment == "scores"),
+    ("n_candidates", int, candidate_count),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -517,6 +596,13 @@ def _step_greedy_observe(s, p, vortices, background, actions, rewards, terms, st
 
 
 @world_helper
+def _node_urgency(s: WorldArrays, p: Params, b: int, m: int) -> float:
+    """The node's part of Eq. 2, θ_max / ((θ_i + ε)(ℓ_i + ε')): the priority at distance 0."""
+    return repair_priority(p.storage_max - s.backlog[b, m], _transmission_rate(s, p, b, m), 0.0,
+                           p.storage_max, p.epsilon, p.epsilon_prime, p.xi)
+
+
+@world_helper
 def _priorities_world(s, p, priority, feasible, b: int) -> None:
     """Eq. 2 for every free AUV × open node (damaged, nobody repairing it).
 
@@ -537,11 +623,7 @@ def _priorities_world(s, p, priority, feasible, b: int) -> None:
             continue
         s.open_nodes[b, count] = m
         count += 1
-        # The node's part of Eq. 2 once, then −ξ d for each free AUV.
-        urgency = repair_priority(
-            p.storage_max - s.backlog[b, m], _transmission_rate(s, p, b, m), 0.0,
-            p.storage_max, p.epsilon, p.epsilon_prime, p.xi,
-        )
+        urgency = _node_urgency(s, p, b, m)  # the node's part of Eq. 2 once, then −ξ d each
         for j in range(n_auvs):
             if not s.repairing[b, j]:
                 feasible[b, j, m] = True
@@ -550,15 +632,81 @@ def _priorities_world(s, p, priority, feasible, b: int) -> None:
 
 
 @world_helper
+def _choose_candidates(s: WorldArrays, p: Params, b: int, j: int) -> None:
+    """AUV j's candidate nodes: its current target first, then the open nodes of highest
+    Eq. 2 priority for it (ties: the lower index); none while it repairs."""
+    first = 0
+    for k in range(p.n_candidates):
+        s.candidates[b, j, k] = NO_TARGET
+    if s.repairing[b, j]:
+        return
+    if s.target[b, j] >= 0:
+        s.candidates[b, j, 0] = s.target[b, j]
+        first = 1
+    for k in range(first, p.n_candidates):
+        best_value = -np.inf
+        best_node = NO_TARGET
+        for i in range(s.open_count[b]):
+            m = s.open_nodes[b, i]
+            listed = False
+            for earlier in range(k):
+                listed |= s.candidates[b, j, earlier] == m
+            if listed:
+                continue
+            value = _node_urgency(s, p, b, m) - p.xi * _node_distance(s, b, j, m)
+            if value > best_value:
+                best_value = value
+                best_node = m
+        if best_node < 0:
+            return
+        s.candidates[b, j, k] = best_node
+
+
+@world_helper
+def _observe_candidates(s: WorldArrays, p: Params, o: np.ndarray, b: int, j: int,
+                        diagonal: float) -> None:
+    """AUV j's candidate rows (CANDIDATE_SLOTS), after its candidates are chosen."""
+    n_auvs = s.position.shape[1]
+    start = _O_OTHERS + 2 * (n_auvs - 1)
+    for k in range(p.n_candidates):
+        col = start + k * CANDIDATE_SIZE
+        for i in range(CANDIDATE_SIZE):
+            o[col + i] = 0.0
+        m = s.candidates[b, j, k]
+        if m < 0:
+            continue
+        distance = _node_distance(s, b, j, m)
+        value = _node_urgency(s, p, b, m) - p.xi * distance
+        claimed = 0.0
+        nearest = diagonal
+        for other in range(n_auvs):
+            if other == j:
+                continue
+            if s.target[b, other] == m:
+                claimed = 1.0
+            if not s.repairing[b, other]:
+                nearest = min(nearest, _node_distance(s, b, other, m))
+        o[col + _C_VALID] = 1.0
+        o[col + _C_DIRECTION], o[col + _C_DIRECTION + 1] = _towards(s, b, j, m, distance)
+        o[col + _C_DISTANCE] = distance / diagonal
+        o[col + _C_PRIORITY] = value / (1.0 + abs(value))
+        o[col + _C_BACKLOG] = s.backlog[b, m] / p.storage_max
+        o[col + _C_DEFICIT] = 1.0 - _transmission_rate(s, p, b, m) / p.rate_max
+        o[col + _C_CLAIMED] = claimed
+        o[col + _C_NEAREST_OTHER] = nearest / diagonal
+
+
+@world_helper
 def _observe_world(s, p, new_target, obs, b: int) -> None:
-    """Adopt the allocator's targets (an AUV that is repairing keeps its own), then observe."""
+    """Adopt the allocator's targets (an AUV that is repairing keeps its own; under score
+    assignment the targets were adopted at the step's start), then observe."""
     n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
     diagonal = math.sqrt(p.width * p.width + p.height * p.height)
     damaged_count = 0
     for m in range(n_nodes):
         damaged_count += s.damaged[b, m]
     for j in range(n_auvs):
-        if not s.repairing[b, j]:
+        if not s.repairing[b, j] and not p.score_assignment:
             s.target[b, j] = new_target[b, j]
     for j in range(n_auvs):
         x, y = s.position[b, j, 0], s.position[b, j, 1]
@@ -606,6 +754,9 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
                 o[col] = (s.position[b, k, 0] - x) / scale
                 o[col + 1] = (s.position[b, k, 1] - y) / scale
                 col += 2
+        if p.score_assignment:
+            _choose_candidates(s, p, b, j)
+            _observe_candidates(s, p, o, b, j, diagonal)
         for i in range(o.shape[0]):
             o[i] = min(max(o[i], -1.0), 1.0)
 
@@ -614,6 +765,33 @@ def _observe_world(s, p, new_target, obs, b: int) -> None:
 def _observe_worlds(s, p, new_target, obs, start: int, stop: int) -> None:
     for b in range(start, stop):
         _observe_world(s, p, new_target, obs, b)
+
+
+@world_kernel
+def _score_matrices(s, p, actions, priority, feasible, start: int, stop: int) -> None:
+    """The team's scores as the allocator's input (v5): AUV j may take only the nodes of its
+    candidate rows, each valued at its score for that row (clipped to [-1, 1])."""
+    n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
+    for b in range(start, stop):
+        for j in range(n_auvs):
+            for m in range(n_nodes):
+                feasible[b, j, m] = False
+            if s.repairing[b, j]:
+                continue
+            for k in range(p.n_candidates):
+                m = s.candidates[b, j, k]
+                if m >= 0:
+                    feasible[b, j, m] = True
+                    priority[b, j, m] = min(max(actions[b, j, MOTION_SIZE + k], -1.0), 1.0)
+
+
+@world_kernel
+def _adopt_targets(s, new_target, start: int, stop: int) -> None:
+    """Every AUV that is not repairing takes its allocated target (-1: none)."""
+    for b in range(start, stop):
+        for j in range(s.target.shape[1]):
+            if not s.repairing[b, j]:
+                s.target[b, j] = new_target[b, j]
 
 
 @world_kernel
@@ -647,7 +825,8 @@ class NodeRepairCore:
         self.batch_size = batch_size
         self.n_auvs = config.n_auvs
         self.n_nodes = config.n_nodes
-        self.layout = ObservationLayout(config.n_auvs)
+        self.layout = ObservationLayout.of(config)
+        self.action_size = action_size(config)
         self.current = CurrentField(config.current)
         self.allocate = get_allocator(config.allocator)
         self.params = params_of(config)
@@ -678,6 +857,8 @@ class NodeRepairCore:
             team_repair_rate=np.zeros(B),
             open_nodes=np.zeros((B, M), dtype=np.int64),
             open_count=np.zeros(B, dtype=np.int64),
+            candidates=np.full((B, N, max(candidate_count(config), 1)), NO_TARGET,
+                               dtype=np.int64),
         )
         # Output buffers, reused every step (results are copied out).
         self._obs = np.zeros((B, N, self.layout.size), dtype=np.float32)
@@ -688,7 +869,7 @@ class NodeRepairCore:
         self._truncated = np.zeros(B, dtype=np.bool_)
         self._priority = np.zeros((B, N, M))
         self._feasible = np.zeros((B, N, M), dtype=np.bool_)
-        self._actions = np.zeros((B, N, 2))
+        self._actions = np.zeros((B, N, self.action_size))
         self._previous_target = np.zeros((B, N), dtype=np.int64)
         self._new_target = np.zeros((B, N), dtype=np.int64)  # allocator scratch space
         self._auv_taken = np.zeros((B, N), dtype=np.bool_)
@@ -796,16 +977,23 @@ class NodeRepairCore:
     # ---------------------------------------------------------------------------- step
 
     def step(self, actions: np.ndarray) -> StepOutput:
-        """Advance every world by dt. ``actions`` [B, N, 2] in [-1, 1], read per
-        ``auv.action_mode`` (a ground-velocity vector, or speed and heading)."""
+        """Advance every world by dt. ``actions`` [B, N, A] in [-1, 1]: the motion command, read
+        per ``auv.action_mode`` (a ground-velocity vector, or speed and heading), then under
+        ``auv.assignment = "scores"`` one score per candidate row, from which the allocator
+        picks the targets before anything moves."""
         self._actions[...] = actions
+        if self.params.score_assignment:
+            run_in_chunks(_score_matrices, self.batch_size, self.state, self.params,
+                          self._actions, self._priority, self._feasible)
+            run_in_chunks(_adopt_targets, self.batch_size, self.state,
+                          self.allocate(self._priority, self._feasible))
         step_args = (
             self.state, self.params, self.current.vortex_table, self.current.background,
             self._actions, self._rewards, self._terms, self._step_energy,
             self._terminated, self._truncated, self._previous_target,
             self._priority, self._feasible,
         )
-        if self.allocate is greedy_allocation:
+        if self.allocate is greedy_allocation and not self.params.score_assignment:
             # One pass per world: step, allocate, observe (one hand-off to the threads).
             run_in_chunks(_step_greedy_observe, self.batch_size, *step_args,
                           self._new_target, self._auv_taken, self._node_taken, self._obs)
@@ -824,8 +1012,10 @@ class NodeRepairCore:
         )
 
     def _finish_step(self) -> np.ndarray:
-        """Allocate targets (Eqs. 12-13) from the priorities just computed, then observe."""
-        new_target = self.allocate(self._priority, self._feasible)
+        """Allocate targets (Eqs. 12-13) from the priorities just computed, then observe.
+        Under score assignment the targets stay: the next step's scores pick them."""
+        new_target = (self.state.target if self.params.score_assignment
+                      else self.allocate(self._priority, self._feasible))
         run_in_chunks(_observe_worlds, self.batch_size, self.state, self.params, new_target,
                       self._obs)
         return self._obs.copy()

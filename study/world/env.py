@@ -88,7 +88,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from study.world.config import ScenarioConfig, load_scenario
-from study.world.core import ACTION_SIZE, REWARD_TERMS, SPACE_BOUNDS, NodeRepairCore
+from study.world.core import REWARD_TERMS, SPACE_BOUNDS, NodeRepairCore
 from study.world.metrics import episode_metrics
 
 
@@ -113,9 +113,10 @@ class NodeRepairParallelEnv(ParallelEnv):
             a: spaces.Box(*SPACE_BOUNDS, (obs_dim,), np.float32) for a in self.possible_agents
         }
         self._action_spaces = {
-            a: spaces.Box(*SPACE_BOUNDS, (ACTION_SIZE,), np.float32) for a in self.possible_agents
+            a: spaces.Box(*SPACE_BOUNDS, (self.core.action_size,), np.float32)
+            for a in self.possible_agents
         }
-        self._actions = np.zeros((1, config.n_auvs, 2))
+        self._actions = np.zeros((1, config.n_auvs, self.core.action_size))
         self._last_observations = np.zeros((config.n_auvs, obs_dim), dtype=np.float32)
         self.np_random = np.random.default_rng()
 

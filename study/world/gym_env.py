@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from study.world.config import ScenarioConfig, load_scenario
-from study.world.core import ACTION_SIZE, SPACE_BOUNDS, NodeRepairCore
+from study.world.core import SPACE_BOUNDS, NodeRepairCore
 from study.world.metrics import METRIC_NAMES, episode_metrics
 from study.world.policies import GreedyController
 
@@ -41,7 +41,7 @@ class NodeRepairSingleAgentEnv(gym.Env):
         self.others = GreedyController(config)
         dim = self.core.layout.size
         self.observation_space = spaces.Box(*SPACE_BOUNDS, (dim,), np.float32)
-        self.action_space = spaces.Box(*SPACE_BOUNDS, (ACTION_SIZE,), np.float32)
+        self.action_space = spaces.Box(*SPACE_BOUNDS, (self.core.action_size,), np.float32)
         self._observations: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -30,6 +30,7 @@ from typing import Any, Literal
 
 from study.world.config import ScenarioConfig
 from study.world.contestants import load_contestants, lookup
+from study.world.core import action_size
 from study.world.policies import GreedyController, Policy, RandomPolicy
 
 MethodKind = Literal["baseline", "solver", "learner", "bound"]
@@ -202,7 +203,7 @@ register_method(
     MethodSpec(
         "random",
         "baseline",
-        lambda config, seed: RandomPolicy(seed),
+        lambda config, seed: RandomPolicy(seed, action_size(config)),
         "uniform random actions",
     )
 )
