@@ -302,3 +302,37 @@ def test_the_checksum_covers_the_metadata_and_version_1_files_still_load(expert_
     version_1 = tmp_path / "v1.npz"
     np.savez(version_1, metadata=np.array(json.dumps(old)), **arrays)
     assert load_dataset(version_1).metadata["version"] == 1
+
+
+@pytest.fixture(scope="module")
+def scores_expert_run(tmp_path_factory) -> Path:
+    """An expert of environment v5 (the scores pick the targets): the teacher mixtures' world."""
+    out = tmp_path_factory.mktemp("scores-expert")
+    overrides = {**OVERRIDES, "auv.action_frame": "target", "auv.assignment": "scores",
+                 "auv.candidates": 4}
+    config = ExpertConfig(scenario="calm", overrides=overrides, steps=160, seed=1, n_worlds=4,
+                          checkpoint_every=160, eval_episodes=1,
+                          sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
+                                        hidden=(32, 32)))
+    MAISACTrainer(config, out).train(progress=False)
+    return out
+
+
+@pytest.mark.parametrize("mixture", ["plan", "plan-noisy", "plan-expert"])
+def test_the_teacher_mixtures_record_the_plan_in_the_learners_action_space(scores_expert_run,
+                                                                            mixture):
+    from solvers.policy import PlanFollower
+
+    dataset = collect(scores_expert_run, episodes=2, mixture=mixture, seed=0)
+    actions = dataset.arrays["actions"]
+    assert actions.shape[-1] == 2 + 4  # the motion, then one score per candidate
+    assert [p["source"] for p in dataset.metadata["parts"]] == [s for s, _ in MIXTURES[mixture]]
+    if mixture == "plan":
+        # The recorded actions are the plan follower's own, step for step.
+        config = load_scenario("calm", **OVERRIDES, **{"auv.action_frame": "target",
+                                                       "auv.assignment": "scores",
+                                                       "auv.candidates": 4})
+        again = rollout(config, PlanFollower(config, 0), dataset.arrays["episode_seeds"].tolist())
+        np.testing.assert_array_equal(again["actions"], actions)
+        # At the start some AUV of each episode scores a node of its route above the rest.
+        assert (actions[:, 0, :, 2:].max(axis=-1) > 0).any(axis=-1).all()
