@@ -2,7 +2,7 @@
 
 Imported through the ``auv_node_repair.contestants`` entry point (pyproject.toml). It registers
 
-- the method ``OR-Tools plan``: the clairvoyant full-horizon repair plan (team orienteering,
+- the method ``LNS plan``: the clairvoyant full-horizon repair plan (team orienteering,
   LNS; ``solvers.planner``), executed in the simulator by ``solvers.policy.PlanFollower``;
 - the method ``bound``: the LP relaxation's upper bound on the plan's net profit;
 - the allocators ``ortools``, ``cpsat``, ``cvxpy-lp`` and ``cvxpy-milp``: Eqs. 12-13 solved
@@ -95,10 +95,11 @@ def _allocator(method: str) -> Allocator:
 
 
 register_method(MethodSpec(
-    "OR-Tools plan", "solver", _plan_follower,
+    "LNS plan", "solver", _plan_follower,
     "clairvoyant full-horizon plan (team orienteering, LNS), executed in the simulator",
     prior_s_per_episode=2.7,  # the quick study's 27-33 s for 11 episodes (2-core AMD EPYC)
-    prior_scale=_plan_cost_scale))
+    prior_scale=_plan_cost_scale,
+    result_version=2))  # 2: the search starts from its own construction, not OR-Tools
 register_method(MethodSpec(
     "bound", "bound", None,
     "LP-relaxation upper bound of the planning model's net profit over the cruise speeds of "

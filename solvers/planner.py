@@ -44,17 +44,20 @@ DEFAULT_CRUISE_SPEEDS = (0.5, 0.75, 1.0, 1.5, 2.0)
 
 @dataclass(frozen=True)
 class PlanSettings:
-    """How hard the planner searches. By default by counts, not seconds — OR-Tools stops after
-    ``ortools_solutions`` solutions, the search after ``iterations`` — so a plan is a function
-    of the seed alone, not of the machine's load (the study's "one seed, one result").
-    ``iterations=None`` searches for ``time_limit_s`` instead, with ``ortools_seconds`` of it
-    for OR-Tools. 5000 iterations matched or beat 0.3 s of the timed search on the presets."""
+    """How hard the planner searches. By default by counts, not seconds — the search stops after
+    ``iterations`` (and OR-Tools, if it builds the first plan, after ``ortools_solutions``
+    solutions) — so a plan is a function of the seed alone, not of the machine's load (the
+    study's "one seed, one result"). ``iterations=None`` searches for ``time_limit_s`` instead,
+    with ``ortools_seconds`` of it for OR-Tools. 5000 iterations matched or beat 0.3 s of the
+    timed search on the presets. By default the search starts from its own greedy
+    construction: OR-Tools' first solutions cost 10-30× the search's time and scored no better
+    on validation episodes (docs/experiment-log.md, "The plan's first solution")."""
 
     # m/s, tried in turn after ``cruise_speeds`` fits them to the scenario's speed range;
     # None: DEFAULT_CRUISE_SPEEDS and the scenario's own top speed.
     cruise_speeds: tuple[float, ...] | None = None
     iterations: int | None = 5000  # per cruise speed
-    ortools_solutions: int = 50  # OR-Tools solutions before its first plan is handed over
+    ortools_solutions: int = 0  # OR-Tools solutions before its first plan (0: no OR-Tools)
     time_limit_s: float = 0.3  # per cruise speed, when iterations is None
     ortools_seconds: float = 0.1  # of which OR-Tools builds the first solution
     workers: int = 1

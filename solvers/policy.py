@@ -39,7 +39,7 @@ class PlanFollower:
         self.config = config
         self.settings = settings or PlanSettings(seed=seed)
         self.replan_settings = replan_settings or PlanSettings(
-            iterations=2000, ortools_solutions=20, seed=seed)
+            iterations=2000, seed=seed)
         self.core: NodeRepairCore | None = None
         self.plans: list[RepairPlan] = []
         self._known_damage: np.ndarray | None = None

@@ -7,7 +7,7 @@ numpy links pick their kernels by CPU feature (AVX2, AVX-512, AMX), and kernels 
 widths add floats in different orders. Training amplifies a last-bit difference into different
 weights, so the learners' numbers are reproducible on machines with the same CPU features and
 the same library versions, not across them. The scripted controller, the random policy, the
-OR-Tools plan (a fixed number of search iterations, not a time limit) and its bound involve no
+LNS plan (a fixed number of search iterations, not a time limit) and its bound involve no
 such reduction order and do not depend on the machine.
 """
 

@@ -92,7 +92,7 @@ class StudyConfig(StrictModel):
     name: str = Field("quick", description="runs go to runs/<name>/, reports to reports/<name>/")
     scenarios: tuple[str, ...] = Field(("calm", "turbulent"), min_length=1)
     methods: tuple[str, ...] = Field(
-        ("MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan", "greedy controller",
+        ("MAICQL", "MAISAC", "BC", "IQL", "GAIL", "LNS plan", "greedy controller",
          "random", "bound"), min_length=1)
     seeds: tuple[Annotated[int, Field(ge=0, le=2**31 - 1)], ...] = Field((0, 1, 2),
                                                                           min_length=1)

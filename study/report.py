@@ -132,7 +132,7 @@ def _table_i(runs: StudyRuns, table, scenario: str) -> Table:
 
 
 def _gap_table(runs: StudyRuns, table, scenarios: list[str]) -> Table | None:
-    """Net profit of every method against the OR-Tools plan and against the bound."""
+    """Net profit of every method against the LNS plan and against the bound."""
     if not any((REFERENCE_METHOD, s, "net_profit") in table for s in scenarios):
         return None
     rows = []
@@ -521,6 +521,7 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
         findings,
         findings_section,
         findings_text,
+        gap_section,
         power_section,
         tuned_baseline_section,
         tuning_rows,
@@ -559,7 +560,8 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
             "Conventions (docs/model.md): repair rate is the team's Σ_j μ_j (Eq. 9); energy "
             "is the team's total; collisions count pair events; net profit is Eq. 10."),
         Paragraph(
-            "\"OR-Tools plan\" is the clairvoyant full-horizon plan (Eq. 11) executed in the "
+            "\"LNS plan\" is the clairvoyant full-horizon plan (Eq. 11: a team orienteering "
+            "problem solved by large-neighbourhood search) executed in the "
             "simulator, the optimisation reference; \"bound\" is the LP-relaxation upper bound "
             "on the planning model's net profit at reset (straight legs, no failures, no "
             "collisions), so it bounds the plan, not the simulator (docs/model.md)."),
@@ -597,12 +599,13 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     blocks += tuned_baseline_section(runs, scenarios, table)
     blocks += _improvement_section(runs, scenarios, figures)
     blocks += _paired_section(runs, scenarios)
+    blocks += gap_section(runs, scenarios, table, learners)
     blocks += power_section(runs, scenarios, learners)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:
         blocks += [
             Heading(2, "Gap to the optimisation reference"),
-            Paragraph("Net profit (IQM) below the OR-Tools plan and below the bound, in % of "
+            Paragraph("Net profit (IQM) below the LNS plan and below the bound, in % of "
                       "the reference; negative: better than the reference."),
             gaps,
         ]

@@ -6,6 +6,7 @@
 - the mean beside the IQM where the trimming hides a tail (net profit, collisions), and the
   share of episodes with a collision;
 - the power of the comparison: the smallest difference its seeds × episodes can detect;
+- the share of the controller-to-plan gap each learner closes, where the plan leads;
 - the findings in words, generated from the test-set tables (``findings``), so that a rerun
   that changes the ranking changes the sentences (the README quotes them; a test checks).
 """
@@ -35,7 +36,7 @@ from study.stats import (
 if TYPE_CHECKING:
     from study.study_runs import StudyRuns
 
-REFERENCE_METHOD = "OR-Tools plan"  # the optimisation reference every method is measured against
+REFERENCE_METHOD = "LNS plan"  # the optimisation reference every method is measured against
 DEFAULT_CONTROLLER = "greedy controller"
 TUNED_CONTROLLER = "greedy controller (tuned)"
 TUNING_STAGE = "greedy-tuning"
@@ -44,6 +45,9 @@ TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the 
 TUNING_COLUMNS = ("scenario", "seed", "cruise_speed_mps", "validation_net_profit", "chosen")
 SIDE_WORDS = {"ahead": "ahead of it", "level": "level with it", "behind": "behind it"}
 ONE_POINT = 1.0  # the difference of net profit whose sample size the power section gives
+# The controller-to-plan gap is shared out only where the plan leads the controller by more
+# than this (net-profit points): below it the share is noise over a small denominator.
+MIN_GAP = 2.0
 
 
 def controller_reference(methods: Sequence[str]) -> str:
@@ -165,7 +169,7 @@ def tuned_baseline_section(runs: StudyRuns, scenarios: Sequence[str], table) -> 
             "validation episodes, keeping the highest mean net profit "
             "(`study/world/tuning.py`). The default flies at the scenario's top speed. A "
             "learner is ahead of the controller only if it is ahead of the tuned one. The "
-            "OR-Tools plan searches its cruise speeds itself."),
+            "LNS plan searches its cruise speeds itself."),
         Table(("Scenario", "Chosen cruise", "Validation mean net profit, default → tuned",
                "Test net profit, default (IQM)", "Test net profit, tuned (IQM)"),
               tuple(rows)),
@@ -248,6 +252,43 @@ def power_section(runs: StudyRuns, scenarios: Sequence[str], learners: Sequence[
     ]
 
 
+# ------------------------------------------------------------------ the gap to the plan
+
+
+def gap_share(table, method: str, controller: str, scenario: str) -> float:
+    """(method − controller) / (plan − controller) of net profit (IQM); NaN where the plan
+    leads the controller by MIN_GAP or less, or a figure is missing."""
+    cells = [table.get((m, scenario, "net_profit"), (math.nan,))[0]
+             for m in (method, controller, REFERENCE_METHOD)]
+    learner, base, plan = cells
+    if any(math.isnan(c) for c in cells) or plan - base <= MIN_GAP:
+        return math.nan
+    return (learner - base) / (plan - base)
+
+
+def gap_section(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequence[str]
+                ) -> list[Block]:
+    """Per learner and scenario: the share of the controller-to-plan gap it closes."""
+    controller = controller_reference(runs.config["methods"])
+    shown = [s for s in scenarios if any(not math.isnan(gap_share(table, m, controller, s))
+                                         for m in learners)]
+    if not shown:
+        return []
+    rows = []
+    for method in learners:
+        shares = [gap_share(table, method, controller, s) for s in shown]
+        rows.append((method, *("–" if math.isnan(x) else f"{100 * x:.0f}%" for x in shares)))
+    return [
+        Heading(2, "The gap between the controller and the plan"),
+        Paragraph(
+            f"How much of the lead of the {REFERENCE_METHOD} over the {controller} each "
+            f"learner closes: (learner − controller) / (plan − controller), net profit IQM; "
+            "0% is the controller's figure, 100% the plan's, below 0 behind the controller. "
+            f"Only for scenarios where the plan leads by more than {MIN_GAP:g} points."),
+        Table(("Method", *(f"`{s}`" for s in shown)), tuple(rows)),
+    ]
+
+
 # ------------------------------------------------------------------ findings
 
 
@@ -283,6 +324,9 @@ def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequenc
         if plan is not None and plan[0] and not math.isnan(plan[0]):
             sentence += (f"; the best learner reaches {best_iqm / plan[0]:.3f} of the "
                          f"{REFERENCE_METHOD}'s {plan[0]:.2f}")
+            share = gap_share(table, best, reference, scenario)
+            if not math.isnan(share):
+                sentence += f" and closes {100 * share:.0f}% of its lead over the {reference}"
         said.append(sentence + ".")
     return said
 

@@ -48,7 +48,7 @@ DATASET_FILE = "dataset.npz"
 
 
 def slug(text: str) -> str:
-    """A folder-name form of a method or scenario name: 'OR-Tools plan' → 'or-tools-plan'."""
+    """A folder-name form of a method or scenario name: 'LNS plan' → 'lns-plan'."""
     return re.sub(r"[^A-Za-z0-9]+", "-", text).strip("-").lower()
 
 

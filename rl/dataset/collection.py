@@ -51,7 +51,7 @@ MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "plan-expert": (("plan", 0.5), ("expert", 0.5)),
 }
 MEDIUM_SOURCES = ("medium", "medium-replay")
-TEACHER = "OR-Tools plan"  # the registered method the plan mixtures record
+TEACHER = "LNS plan"  # the registered method the plan mixtures record
 MIXTURE_NOTES = {  # for people: what each mixture's episodes are
     "expert": "the trained expert's sampled actions, as SAC explores",
     "expert-deterministic": "the trained expert's deterministic actions, the ones it is "

@@ -11,7 +11,9 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 | Action space      | ``Box(-1, 1, (2,), float32)``, a commanded *ground* velocity; by default   |
 |                   | (``auv.action_mode="polar"``) speed ``(a0+1)/2·(v_max−v_min)+v_min``,      |
 |                   | heading ``a1·π``; ``"cartesian"``: ``(a0, a1)·v_max``, norm ≤ v_max        |
+|                   | (v5, ``auv.assignment="scores"``: then K scores, ``Box(-1, 1, (2 + K,))``) |
 | Observation space | ``Box(-1, 1, (19 + 2(N−1),), float32)``, local to the AUV, see below       |
+|                   | (v5, ``auv.assignment="scores"``: then K candidate rows of 9, ``+ 9K``)    |
 | Reward            | R1 + R2 + R3 + R4 of Eqs. 15-18, terms in ``info["reward_terms"]``        |
 | Episode end       | terminated: no damaged node and no failure pending; truncated: time limit |
 | Creation          | ``study.world.env.parallel_env(scenario="calm", **overrides)``            |
@@ -46,6 +48,20 @@ by the scenario's ``allocator`` field. An AUV that ends a step within the repair
 damaged target holds station (its action is ignored) for the repair time, then the node is
 repaired and counted for that AUV.
 
+**Learned assignment (v5, ``auv.assignment="scores"``).** The AUVs choose, the allocator keeps
+the choice within Eqs. 12-13. Each free AUV observes K = ``auv.candidates`` candidate nodes
+(row 0 its current target if it has one, then the open nodes of highest Eq. 2 priority for it;
+``study.world.core.CANDIDATE_SLOTS``), and its action's numbers 2 … 2+K−1 score them. At the
+start of the step the allocator turns the team's scores into an assignment (a node only for
+an AUV that lists it; as many pairs as possible, the highest scores first with the greedy
+allocator), and then the AUVs move, the motion read in the frame of the target just chosen
+(scores need ``auv.action_frame="target"``). Each candidate row: ``valid`` (1), ``direction``
+(2, unit vector to the node), ``distance`` (/ diagonal), ``priority`` (Eq. 2's Q for this AUV
+as Q/(1+|Q|)), ``backlog``, ``deficit``, ``claimed`` (1 if another AUV has it as its target),
+``nearest_other`` (the nearest other free AUV's distance to it / diagonal); an empty row is
+zeros. The greedy controller scoring each row by its ``priority`` flies the allocator mode's
+episodes (tests/world/test_score_assignment.py).
+
 **Info** of each agent at every step: ``energy_j`` (joules spent this step), ``reward_terms``
 (``energy``, ``repair``, ``collision``, ``priority``), ``repaired`` (nodes this AUV has repaired),
 ``collisions`` (its collision events so far), ``target`` (node index or −1), ``position`` (m),
@@ -75,7 +91,12 @@ default, ``"free"``, is v3's): an AUV without a target holds station, its action
 while repairing. The learned experts never met an idle AUV in training (nothing was left to
 repair before their budget ran out), so what they did without a target was an untrained
 guess: they drifted at 0.1-0.8 m/s and met the next failure further away than a stop would
-have left them (docs/model.md, "Idle AUVs").
+have left them (docs/model.md, "Idle AUVs"). v5: ``auv.assignment="scores"`` added (the
+default, ``"allocator"``, is v4's): the AUVs' scores pick the targets (above). In v4 the
+allocator decided every step which node each AUV went to, so a learner could only choose its
+speed and path; the plan's lead over the greedy controller on the hard scenarios comes from
+which node each AUV visits and when, the choice Eq. 11 optimises over β (docs/model.md, "The
+learned assignment").
 """
 
 from __future__ import annotations

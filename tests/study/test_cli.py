@@ -41,7 +41,7 @@ def test_study_smoke_preset_runs_end_to_end(tmp_path):
     assert list(rows[0]) == ["method", "scenario", "mixture", "seed", "cumulative_reward",
                              "repair_rate", "energy_kj", "collisions", "net_profit",
                              "normalised_score", "episodes"]
-    methods = {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan", "greedy controller",
+    methods = {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "LNS plan", "greedy controller",
                "greedy controller (tuned)", "random", "bound"}
     assert len(rows) == len(methods) * 2  # methods × scenarios × the one seed
     assert {r["method"] for r in rows} == methods

@@ -8,7 +8,7 @@ GAIL, and one evaluation per method; their jobs take other times than their prio
 machine),
 start up for a few seconds before their first step report, report at most once a second at
 rates that jump (the expert's cheap random warm-up, the learners' evaluation pauses), and one
-kind of evaluation on one scenario takes 10x its prior, as the OR-Tools plan's did on
+kind of evaluation on one scenario takes 10x its prior, as the LNS plan's did on
 ``fleet``. The progress line is read as drawn, so the test checks what a person sees."""
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ STAGES = {
 # registry's for each scenario (MethodSpec.prior_seconds_per_episode), as the study's are.
 METHODS = {
     "MAICQL": ("maicql", 1.4), "MAISAC": ("expert", 1.2), "BC": ("bc", 0.8),
-    "IQL": ("iql", 1.2), "GAIL": ("gail", 1.3), "OR-Tools plan": ("", 1.1),
+    "IQL": ("iql", 1.2), "GAIL": ("gail", 1.3), "LNS plan": ("", 1.1),
     "greedy controller": ("", 0.7), "random": ("", 0.6), "bound": ("", 1.5),
 }
 EPISODES = 11  # 10 and a recorded one
@@ -177,7 +177,7 @@ def study_graph(scenarios: tuple[str, ...], scale: dict[str, float],
 QUICK = dict(scenarios=("calm", "turbulent"), scale={}, slow=("bound", "turbulent"))
 HARD = dict(scenarios=("rush", "fleet"), scale={"expert": 4.0, "dataset": 0.2, "gail": 1.6},
             slow=("bound", "fleet"))
-# The issue's hard study: the quick study's priors on every scenario, so the OR-Tools plan on
+# The issue's hard study: the quick study's priors on every scenario, so the LNS plan on
 # fleet (24 s an episode against its prior's 2.7) is the evaluation 10x its prior.
 HARD_FLAT = dict(HARD, slow=None, flat_priors=True)
 STUDIES = {"quick": QUICK, "hard": HARD, "hard, flat priors": HARD_FLAT}
@@ -336,7 +336,7 @@ def test_below_a_few_seconds_the_line_may_grow_freely():
 
 def test_evaluation_priors_follow_the_scenarios_size():
     calm, rush, fleet = (load_scenario(name) for name in ("calm", "rush", "fleet"))
-    plan, bound, learner = (get_method(name) for name in ("OR-Tools plan", "bound", "MAICQL"))
+    plan, bound, learner = (get_method(name) for name in ("LNS plan", "bound", "MAICQL"))
     # The quick study's scenarios are the reference: their priors are as they were.
     for spec in (plan, bound, learner):
         assert spec.prior_seconds_per_episode(calm) == pytest.approx(spec.prior_s_per_episode)

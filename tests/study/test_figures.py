@@ -112,12 +112,12 @@ def test_learning_curves_draw_each_reference_as_a_labelled_horizontal_line():
 
     ax = Figure().subplots()
     draw_learning_curves(ax, {"MAISAC": [[(0, 1.0), (10, 2.0)], [(0, 3.0), (10, 4.0)]]},
-                         {"greedy controller": 95.0, "OR-Tools plan": 99.0})
+                         {"greedy controller": 95.0, "LNS plan": 99.0})
     lines = {line.get_label(): line for line in ax.get_lines()}
     assert set(lines) == {"MAISAC (2 seeds)", "greedy controller (evaluation)",
-                          "OR-Tools plan (evaluation)"}
+                          "LNS plan (evaluation)"}
     np.testing.assert_array_equal(lines["MAISAC (2 seeds)"].get_ydata(), [2.0, 3.0])
-    for name, value in (("greedy controller", 95.0), ("OR-Tools plan", 99.0)):
+    for name, value in (("greedy controller", 95.0), ("LNS plan", 99.0)):
         assert list(lines[f"{name} (evaluation)"].get_ydata()) == [value, value]
 
 

@@ -19,7 +19,7 @@ def _runs(offsets: dict[str, float]) -> tuple[SimpleNamespace, dict]:
     """Learners whose every episode is the tuned controller's plus an offset, 2 seeds × 3
     episodes, and the plan 10 points above the controller."""
     base = [[90.0, 80.0, 85.0], [70.0, 95.0, 75.0]]
-    methods = {TUNED_CONTROLLER: 0.0, "OR-Tools plan": 10.0, **offsets}
+    methods = {TUNED_CONTROLLER: 0.0, "LNS plan": 10.0, **offsets}
     rows = [{"method": m, "scenario": "calm", "seed": s, "episode": e,
              "episode_seed": 3 * (10 * s + e) + 2, "net_profit": v + offset}
             for m, offset in methods.items() for s, seed_scores in enumerate(base)
@@ -39,9 +39,9 @@ def test_the_sentence_follows_the_tables():
     assert "against the greedy controller (tuned) at 1 m/s on every seed" in said
     assert "ahead of it: MAISAC (+2.00 [+2.00, +2.00])" in said
     assert "behind it: BC (-3.00 [-3.00, -3.00])" in said
-    plan = table[("OR-Tools plan", "calm", "net_profit")][0]
+    plan = table[("LNS plan", "calm", "net_profit")][0]
     best = table[("MAISAC", "calm", "net_profit")][0]
-    assert f"reaches {best / plan:.3f} of the OR-Tools plan's {plan:.2f}" in said
+    assert f"reaches {best / plan:.3f} of the LNS plan's {plan:.2f}" in said
 
 
 def test_a_rerun_that_changes_the_ranking_changes_the_words():

@@ -35,7 +35,7 @@ TINY_STAGES = {
 
 def tiny_study(name: str = "tiny", **fields):
     settings = {"name": name, "scenarios": ("calm",), "seeds": (0,), "episodes": 2,
-                "methods": ("MAICQL", "MAISAC", "BC", "OR-Tools plan", "greedy controller",
+                "methods": ("MAICQL", "MAISAC", "BC", "LNS plan", "greedy controller",
                             "random", "bound"),
                 "overrides": {"max_steps": 30}, "stages": TINY_STAGES, **fields}
     return load_study(None, **settings)
@@ -63,7 +63,7 @@ def test_presets_load_and_validate():
     for preset in (p for p in STUDY_PRESETS if p != "ladder"):  # the ladder's methods: below
         config = load_study(preset)
         assert config.name == preset
-        assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "OR-Tools plan",
+        assert set(config.methods) >= {"MAICQL", "MAISAC", "BC", "IQL", "GAIL", "LNS plan",
                                        "greedy controller", "random", "bound"}
     assert len(load_study("quick").seeds) >= 3 and load_study("quick").episodes >= 10
     assert len(load_study("paper").seeds) >= 5 and load_study("paper").episodes >= 10

@@ -90,5 +90,5 @@ def test_the_longest_chain_follows_needs(tmp_path: Path):
     # expert → dataset → MAICQL → its evaluation.
     assert longest_chain(jobs, seconds) == pytest.approx(100 + 10 + 1000 + 1)
     text = table(jobs, {"fp32": _rates(jobs), "bf16": {}}, cores=2)
-    assert "| expert | 10 | 400000 |" in text and "evaluate OR-Tools plan" in text
+    assert "| expert | 10 | 400000 |" in text and "evaluate LNS plan" in text
     assert "on 2 cores at least" in text and "core-hours" in text

@@ -23,7 +23,7 @@ def test_the_contestants_are_entry_points_of_the_installed_project():
 
 def test_each_contestant_registers_its_own_methods_stages_and_allocators():
     assert {"random", "greedy controller"} <= set(registry.method_names())  # the world's
-    assert registry.get_method("OR-Tools plan").kind == "solver"
+    assert registry.get_method("LNS plan").kind == "solver"
     assert registry.get_method("bound").run_episodes is not None
     for learner, stage in [("MAICQL", "maicql"), ("BC", "bc"), ("IQL", "iql"),
                            ("GAIL", "gail"), ("MAISAC", "expert")]:

@@ -1,0 +1,25 @@
+"""The share of the controller-to-plan gap a learner closes (the report's gap table)."""
+
+import math
+
+from study.report_protocol import MIN_GAP, REFERENCE_METHOD, gap_share
+
+
+def _table(learner: float, controller: float, plan: float) -> dict:
+    return {("BC", "rush", "net_profit"): (learner, 0.0, 0.0),
+            ("greedy controller (tuned)", "rush", "net_profit"): (controller, 0.0, 0.0),
+            (REFERENCE_METHOD, "rush", "net_profit"): (plan, 0.0, 0.0)}
+
+
+def test_the_share_is_the_learners_part_of_the_gap():
+    assert gap_share(_table(75.0, 70.0, 90.0), "BC", "greedy controller (tuned)", "rush") == 0.25
+    assert gap_share(_table(60.0, 70.0, 90.0), "BC", "greedy controller (tuned)",
+                     "rush") == -0.5  # behind the controller
+    assert gap_share(_table(90.0, 70.0, 90.0), "BC", "greedy controller (tuned)", "rush") == 1.0
+
+
+def test_no_share_where_the_plan_barely_leads_or_a_figure_is_missing():
+    small = _table(71.0, 70.0, 70.0 + MIN_GAP)
+    assert math.isnan(gap_share(small, "BC", "greedy controller (tuned)", "rush"))
+    assert math.isnan(gap_share(_table(75.0, 70.0, 90.0), "IQL", "greedy controller (tuned)",
+                                "rush"))
