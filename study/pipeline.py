@@ -421,7 +421,7 @@ def _designed_reward_digest(name: str) -> str:
 
 def evaluate_method(context: EvaluationContext) -> None:
     """Evaluate one method on one scenario and seed; trace and record the first episodes."""
-    from study.world.evaluate import evaluate
+    from study.world.evaluate import TIMING_FILE, TimedPolicy, evaluate
     from study.world.seeding import episode_seeds
 
     spec = get_method(context.method)
@@ -429,8 +429,11 @@ def evaluate_method(context: EvaluationContext) -> None:
     if spec.run_episodes is not None:
         episodes = spec.run_episodes(context.scenario, context.seed, seeds)
     else:
-        episodes = evaluate(context.scenario,
-                            spec.policy(context.scenario, context.seed, context.inputs), seeds)
+        timed = TimedPolicy(spec.policy(context.scenario, context.seed, context.inputs))
+        episodes = evaluate(context.scenario, timed, seeds)
+        # Machine-dependent, so apart from the episodes: the report's costs file reads it.
+        write_text_atomic(context.out_dir / TIMING_FILE, json.dumps(
+            {"decision_s": timed.seconds, "world_steps": timed.world_steps}))
     rows = [{"episode": i, "episode_seed": s, **e} for i, (s, e) in enumerate(
         zip(seeds, episodes, strict=True))]
     write_text_atomic(context.out_dir / "episodes.csv", csv_text(rows, EPISODE_COLUMNS))

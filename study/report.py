@@ -512,10 +512,15 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     """Write the study's report folder from its manifest; returns ``out_dir``."""
     from study.figures import metric_bars_figure
     from study.report_protocol import (
+        COSTS_COLUMNS,
+        COSTS_FILE,
+        COSTS_TABLE,
         FINDINGS_FILE,
         TUNING_COLUMNS,
         TUNING_TABLE,
         chosen_cruises,
+        cost_rows,
+        costs_text,
         episode_set,
         episodes_paragraph,
         findings,
@@ -600,6 +605,16 @@ def write_report(manifest_path: Path, out_dir: Path) -> Path:
     blocks += _improvement_section(runs, scenarios, figures)
     blocks += _paired_section(runs, scenarios)
     blocks += gap_section(runs, scenarios, table, learners)
+    costs = cost_rows(runs, scenarios, table)
+    if costs:
+        write_text_atomic(out_dir / COSTS_TABLE, csv_text(costs, COSTS_COLUMNS))
+        from study.machine import machine_summary
+
+        machines = "; then ".join(machine_summary(m) for m in runs.machines) or "not recorded"
+        write_text_atomic(out_dir / COSTS_FILE, costs_text(config["name"], costs, machines))
+        blocks += [Paragraph(f"Each method's decision time per step, beside its net profit: "
+                             f"[{COSTS_FILE}]({COSTS_FILE}) (measured on the machine that ran "
+                             "the evaluations, so kept out of this report).")]
     blocks += power_section(runs, scenarios, learners)
     gaps = _gap_table(runs, table, scenarios)
     if gaps is not None:

@@ -7,6 +7,8 @@
   share of episodes with a collision;
 - the power of the comparison: the smallest difference its seeds × episodes can detect;
 - the share of the controller-to-plan gap each learner closes, where the plan leads;
+- each method's decision time per step beside its score, in a file of its own (``costs.md``:
+  timings depend on the machine and the load, the report itself does not);
 - the findings in words, generated from the test-set tables (``findings``), so that a rerun
   that changes the ranking changes the sentences (the README quotes them; a test checks).
 """
@@ -43,6 +45,9 @@ TUNING_STAGE = "greedy-tuning"
 FINDINGS_FILE = "findings.md"
 TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the report
 TUNING_COLUMNS = ("scenario", "seed", "cruise_speed_mps", "validation_net_profit", "chosen")
+COSTS_FILE = "costs.md"  # decision time per step beside net profit (machine-dependent)
+COSTS_TABLE = "costs.csv"
+COSTS_COLUMNS = ("method", "scenario", "net_profit_iqm", "decision_ms_per_step", "world_steps")
 SIDE_WORDS = {"ahead": "ahead of it", "level": "level with it", "behind": "behind it"}
 ONE_POINT = 1.0  # the difference of net profit whose sample size the power section gives
 # The controller-to-plan gap is shared out only where the plan leads the controller by more
@@ -287,6 +292,51 @@ def gap_section(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequ
             f"Only for scenarios where the plan leads by more than {MIN_GAP:g} points."),
         Table(("Method", *(f"`{s}`" for s in shown)), tuple(rows)),
     ]
+
+
+# ------------------------------------------------------------------ decision costs
+
+
+def cost_rows(runs: StudyRuns, scenarios: Sequence[str], table) -> list[dict]:
+    """Per method and scenario: net profit (IQM) and the milliseconds its policy took to
+    decide one world's step (its ``on_reset`` included), over every seed's evaluation; only
+    methods whose evaluations timed their decisions (``timing.json``)."""
+    from study.world.evaluate import TIMING_FILE
+
+    rows = []
+    for scenario in scenarios:
+        for method in runs.config["methods"]:
+            seconds = steps = 0.0
+            for seed in runs.config["seeds"]:
+                folder = runs.evaluate_dirs.get((method, scenario, seed))
+                path = folder / TIMING_FILE if folder is not None else None
+                if path is None or not path.is_file():
+                    continue
+                timing = json.loads(path.read_text(encoding="utf-8"))
+                seconds += float(timing["decision_s"])
+                steps += float(timing["world_steps"])
+            if steps:
+                rows.append({"method": method, "scenario": scenario,
+                             "net_profit_iqm": table[(method, scenario, "net_profit")][0],
+                             "decision_ms_per_step": 1000.0 * seconds / steps,
+                             "world_steps": int(steps)})
+    return rows
+
+
+def costs_text(study: str, rows: Sequence[dict], machine: str) -> str:
+    """``costs.md``: each method's decision time per step beside its net profit."""
+    lines = [f"# Decision costs of the `{study}` study", "",
+             "Milliseconds a method's policy took to decide one world's step (all its AUVs' "
+             "actions; for the plan its planning at reset and its re-plans included), averaged "
+             "over every evaluation step of every seed, with all worlds of a seed decided in "
+             "one batch; and its net profit (IQM, Table I of report.md). Timings depend on "
+             "the machine and its load, so they live here and not in the report.", "",
+             f"Machine: {machine}.", "",
+             "| Method | Scenario | Net profit (IQM) | ms per step | Steps timed |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['method']} | `{r['scenario']}` | {r['net_profit_iqm']:.2f} | "
+              f"{r['decision_ms_per_step']:.3f} | {r['world_steps']} |" for r in rows]
+    return "\n".join(lines) + "\n"
 
 
 # ------------------------------------------------------------------ findings

@@ -10,6 +10,7 @@ running (it resets those that end) and so steps the core itself.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from typing import NamedTuple, Protocol
 
@@ -91,6 +92,37 @@ def run_episodes(config: ScenarioConfig, policy: Policy, seeds: Sequence[int],
         observations = out.observations
         t += 1
     return core
+
+
+TIMING_FILE = "timing.json"  # an evaluation job's TimedPolicy figures, beside its episodes
+
+
+class TimedPolicy:
+    """``policy`` with a clock on its decisions: the seconds spent in its ``on_reset`` (the
+    plan's planning) and ``act`` calls, and the world-steps they decided (one world's step
+    decides all its AUVs' actions), so that ``seconds / world_steps`` is its decision time per
+    step. Machine-dependent: kept apart from the metrics."""
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+        self.seconds = 0.0
+        self.world_steps = 0
+
+    def on_reset(self, core: NodeRepairCore):
+        on_reset = getattr(self.policy, "on_reset", None)
+        if on_reset is None:
+            return None
+        start = time.perf_counter()
+        replaced = on_reset(core)
+        self.seconds += time.perf_counter() - start
+        return replaced
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        start = time.perf_counter()
+        actions = self.policy.act(observations)
+        self.seconds += time.perf_counter() - start
+        self.world_steps += observations.shape[0]
+        return actions
 
 
 def evaluate(

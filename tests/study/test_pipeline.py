@@ -566,6 +566,22 @@ def test_report_has_the_tables_figures_and_provenance(finished):
     assert list((out / "recordings").glob("*.rrd"))
 
 
+def test_the_costs_file_gives_every_policys_decision_time_beside_its_score(finished):
+    import csv
+
+    config, _, out = finished
+    with (out / "costs.csv").open(encoding="utf-8") as handle:
+        rows = list(csv.DictReader(handle))
+    policies = {m for m in config.methods if m != "bound"}  # the bound decides nothing
+    assert {row["method"] for row in rows} == policies
+    steps = {(r["method"], r["scenario"]): int(r["world_steps"]) for r in rows}
+    # Every world's every step decided, for each seed: at least the episodes' own steps.
+    assert all(n >= len(config.seeds) * config.episodes for n in steps.values())
+    assert all(float(r["decision_ms_per_step"]) > 0 for r in rows)
+    assert "costs.md" in (out / "report.md").read_text()
+    assert "ms per step" in (out / "costs.md").read_text()
+
+
 def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
     from study.machine import MACHINE_KEYS, describe_machine
     from study.pipeline import write_manifest

@@ -72,3 +72,4 @@ def test_a_tie_goes_to_the_slower_speed(monkeypatch):
     result = tuning.tune_greedy_cruise(_small(), 0, GreedyTuningConfig(
         episodes=2, cruise_speeds_mps=(1.0, 1.5)))
     assert result["chosen"] == 1.0
+
