@@ -70,7 +70,8 @@ EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
 # protocol in evaluate_method and study.world.evaluate); a method's own code has its
 # MethodSpec.result_version, a stage's its StageSpec.result_version (docs/design.md, "Job keys").
 # 2: the evaluation protocol (train / validation / test episodes, study.world.seeding).
-EVALUATION_RESULT_VERSION = 2
+# 3: every evaluation also times its policy's decisions (timing.json; the metrics are v2's).
+EVALUATION_RESULT_VERSION = 3
 
 
 MAX_NAME_LENGTH = 100  # a study's name names folders; file systems allow 255 bytes a name
