@@ -179,7 +179,8 @@ def ranking_note(table, methods: list[str], scenario: str) -> str:
 
 LEARNERS = (*ONLINE_LEARNERS, *OFFLINE_LEARNERS)  # the trained methods: the matrix's rows
 # columns only, for reference
-SCRIPTED_REFERENCES = ("greedy controller", "greedy controller (tuned)", REFERENCE_METHOD)
+SCRIPTED_REFERENCES = ("greedy controller", "greedy controller (tuned)",
+                       "nearest-node controller", REFERENCE_METHOD)
 PAPER_ORDER = ("MAICQL", "MAISAC", "BC", "GAIL")  # Table I's repair rates, best first
 ORDER_METRICS = {"net_profit": "net profit (the study's main metric)",
                  "repair_rate": "repair rate (Table I's column)"}

@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 REFERENCE_METHOD = "LNS plan"  # the optimisation reference every method is measured against
 DEFAULT_CONTROLLER = "greedy controller"
 TUNED_CONTROLLER = "greedy controller (tuned)"
+NEAREST_CONTROLLER = "nearest-node controller"  # environment v5's scripted choice by distance
 TUNING_STAGE = "greedy-tuning"
 FINDINGS_FILE = "findings.md"
 TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the report
@@ -58,6 +59,17 @@ MIN_GAP = 2.0
 def controller_reference(methods: Sequence[str]) -> str:
     """The controller a learner is measured against: the tuned one where the study has it."""
     return TUNED_CONTROLLER if TUNED_CONTROLLER in methods else DEFAULT_CONTROLLER
+
+
+def strongest_controller(methods: Sequence[str], table, scenario: str) -> str:
+    """The scripted controller of highest net profit (IQM) in ``scenario``: the greedy one
+    (tuned where tuned) or, in environment v5, the nearest-node one. Picked on the report's
+    own episodes, it can only make a learner's lead smaller, never larger."""
+    present = [m for m in (controller_reference(methods), NEAREST_CONTROLLER)
+               if m in methods and (m, scenario, "net_profit") in table]
+    if not present:
+        return controller_reference(methods)
+    return max(present, key=lambda m: table[(m, scenario, "net_profit")][0])
 
 
 def episode_set(config: dict) -> str:
@@ -273,24 +285,28 @@ def gap_share(table, method: str, controller: str, scenario: str) -> float:
 
 def gap_section(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequence[str]
                 ) -> list[Block]:
-    """Per learner and scenario: the share of the controller-to-plan gap it closes."""
-    controller = controller_reference(runs.config["methods"])
-    shown = [s for s in scenarios if any(not math.isnan(gap_share(table, m, controller, s))
-                                         for m in learners)]
-    if not shown:
+    """Per learner and scenario: the share of the controller-to-plan gap it closes, against
+    the greedy controller and against the strongest scripted controller."""
+    methods = runs.config["methods"]
+    greedy = controller_reference(methods)
+    columns = [(s, c) for s in scenarios
+               for c in dict.fromkeys((greedy, strongest_controller(methods, table, s)))
+               if any(not math.isnan(gap_share(table, m, c, s)) for m in learners)]
+    if not columns:
         return []
-    rows = []
-    for method in learners:
-        shares = [gap_share(table, method, controller, s) for s in shown]
-        rows.append((method, *("–" if math.isnan(x) else f"{100 * x:.0f}%" for x in shares)))
+    shown = [*learners, *(m for m in (NEAREST_CONTROLLER,) if m in methods)]
+    rows = tuple((method, *("–" if math.isnan(x := gap_share(table, method, c, s))
+                            else f"{100 * x:.0f}%" for s, c in columns)) for method in shown)
     return [
-        Heading(2, "The gap between the controller and the plan"),
+        Heading(2, "The gap between the controllers and the plan"),
         Paragraph(
-            f"How much of the lead of the {REFERENCE_METHOD} over the {controller} each "
-            f"learner closes: (learner − controller) / (plan − controller), net profit IQM; "
-            "0% is the controller's figure, 100% the plan's, below 0 behind the controller. "
-            f"Only for scenarios where the plan leads by more than {MIN_GAP:g} points."),
-        Table(("Method", *(f"`{s}`" for s in shown)), tuple(rows)),
+            f"How much of the lead of the {REFERENCE_METHOD} over a scripted controller each "
+            "method closes: (method − controller) / (plan − controller), net profit IQM; 0% "
+            "is the controller's figure, 100% the plan's, below 0 behind the controller. "
+            f"Against the {greedy}, and, where it is stronger, against the strongest scripted "
+            f"controller of the scenario; only where the plan leads by more than {MIN_GAP:g} "
+            "points."),
+        Table(("Method", *(f"`{s}` vs {c}" for s, c in columns)), rows),
     ]
 
 
@@ -347,13 +363,13 @@ def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequenc
     """One sentence per scenario on who beats whom, from the tables of this report alone
     (``cruises``: ``chosen_cruises``), so that the README can quote them checked."""
     episodes = runs.table_episodes
-    reference = controller_reference(runs.config["methods"])
     where = episode_set(runs.config)
     said = []
     for scenario in scenarios:
         present = [m for m in learners if (m, scenario, "net_profit") in table]
         if not present:
             continue
+        reference = strongest_controller(runs.config["methods"], table, scenario)
         best = max(present, key=lambda m: table[(m, scenario, "net_profit")][0])
         best_iqm = table[(best, scenario, "net_profit")][0]
         sentence = (f"`{scenario}` ({where} episodes): the best learner by net profit is "

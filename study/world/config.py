@@ -110,6 +110,10 @@ class AUVConfig(StrictModel):
         "Eqs. 12-13 (docs/model.md, 'The learned assignment')")
     candidates: int = Field(8, ge=1, le=32, description="K, the candidate nodes each AUV "
                             "observes and scores under `auv.assignment = 'scores'`")
+    candidates_by: Literal["priority", "distance"] = Field(
+        "priority", description="which open nodes fill the candidate rows after the current "
+        "target: those of highest Eq. 2 priority for the AUV ('priority'), or the nearest "
+        "('distance'; docs/model.md, 'The learned assignment')")
     speed_min_mps: float = Field(0.0, ge=0, le=20, description="slowest commanded ground speed")
     speed_max_mps: float = Field(2.0, gt=0, le=20, description="fastest commanded ground speed")
     thrust_limit_mps: float = Field(

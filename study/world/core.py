@@ -88,7 +88,8 @@ OBSERVATION_SLOTS: tuple[tuple[str, int, str], ...] = (
 # Under ``auv.assignment = "scores"`` (v5) the observation ends with K candidate rows, one per
 # node the AUV may score, each of these slots in order. Row 0 is the AUV's current target when
 # it has one; the others are the open nodes (damaged, nobody repairing them) of highest Eq. 2
-# priority for this AUV, best first. A row without a node is all zeros.
+# priority for this AUV, best first (or the nearest, ``auv.candidates_by = "distance"``). A row
+# without a node is all zeros.
 CANDIDATE_SLOTS: tuple[tuple[str, int, str], ...] = (
     ("valid", 1, "1 if the row holds a node"),
     ("direction", 2, "unit vector towards the node"),
@@ -273,6 +274,8 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     # The AUVs' scores pick the targets (True, v5), or the allocator from Eq. 2 alone.
     ("score_assignment", bool, lambda c: c.auv.assignment == "scores"),
     ("n_candidates", int, candidate_count),
+    # The candidate rows after the target: the nearest open nodes (True) or by Eq. 2.
+    ("candidates_by_distance", bool, lambda c: c.auv.candidates_by == "distance"),
     ("thrust_limit", float, "auv.thrust_limit_mps"),
     ("collision_distance", float, "auv.collision_distance_m"),
     ("safety_distance", float, "auv.safety_distance_m"),
@@ -634,7 +637,7 @@ def _priorities_world(s, p, priority, feasible, b: int) -> None:
 @world_helper
 def _choose_candidates(s: WorldArrays, p: Params, b: int, j: int) -> None:
     """AUV j's candidate nodes: its current target first, then the open nodes of highest
-    Eq. 2 priority for it (ties: the lower index); none while it repairs."""
+    Eq. 2 priority for it, or the nearest (ties: the lower index); none while it repairs."""
     first = 0
     for k in range(p.n_candidates):
         s.candidates[b, j, k] = NO_TARGET
@@ -653,7 +656,11 @@ def _choose_candidates(s: WorldArrays, p: Params, b: int, j: int) -> None:
                 listed |= s.candidates[b, j, earlier] == m
             if listed:
                 continue
-            value = _node_urgency(s, p, b, m) - p.xi * _node_distance(s, b, j, m)
+            distance = _node_distance(s, b, j, m)
+            if p.candidates_by_distance:
+                value = -distance
+            else:
+                value = _node_urgency(s, p, b, m) - p.xi * distance
             if value > best_value:
                 best_value = value
                 best_node = m

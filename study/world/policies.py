@@ -96,6 +96,27 @@ class GreedyController:
         return action_for(cfg, speed, direction, frame=frame)
 
 
+class NearestNodeController(GreedyController):
+    """The greedy controller choosing by distance alone (environment v5): each AUV scores its
+    candidate rows nearest first, so the allocator sends every AUV to the nearest node that no
+    nearer AUV takes. Eq. 10 pays every repair the same, so on a short horizon the nearest
+    node is the plan's next one more often than the most urgent (docs/model.md, "The learned
+    assignment"); it needs ``auv.assignment = "scores"`` (it has nothing to score otherwise)."""
+
+    def __init__(self, config: ScenarioConfig, cruise_speed: float | np.ndarray | None = None):
+        if config.auv.assignment != "scores":
+            raise ValueError("the nearest-node controller needs auv.assignment = 'scores' "
+                             "(the allocator decides the targets otherwise)")
+        super().__init__(config, cruise_speed)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        lay = self.layout
+        valid = observations[..., lay.candidate_slots("valid")] > 0.5
+        distance = observations[..., lay.candidate_slots("distance")].astype(np.float64)
+        scores = np.where(valid, 1.0 - distance, -1.0)  # distance / diagonal ≤ 1: nearer higher
+        return self.act_towards(observations, scores.argmax(axis=-1), scores)
+
+
 def candidate_priorities(layout: ObservationLayout, observations: np.ndarray) -> np.ndarray:
     """Each candidate row's Eq. 2 priority as observed (Q / (1 + |Q|), monotone in Q), −1 for
     an empty row: scores under which the allocator picks as it would from Eq. 2. [B, N, K]"""

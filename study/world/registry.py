@@ -31,7 +31,7 @@ from typing import Any, Literal
 from study.world.config import ScenarioConfig
 from study.world.contestants import load_contestants, lookup
 from study.world.core import action_size
-from study.world.policies import GreedyController, Policy, RandomPolicy
+from study.world.policies import GreedyController, NearestNodeController, Policy, RandomPolicy
 
 MethodKind = Literal["baseline", "solver", "learner", "bound"]
 
@@ -213,6 +213,23 @@ register_method(
         "baseline",
         lambda config, seed: GreedyController(config),
         "go to the allocated target (Eqs. 12-13), hover, repair",
+    )
+)
+
+
+def _check_scores_mode(config: ScenarioConfig) -> None:
+    if config.auv.assignment != "scores":
+        raise ValueError(f"method 'nearest-node controller': scenario '{config.name}' has "
+                         "auv.assignment = 'allocator'; it needs 'scores' (environment v5)")
+
+
+register_method(
+    MethodSpec(
+        "nearest-node controller",
+        "baseline",
+        lambda config, seed: NearestNodeController(config),
+        "the greedy controller scoring its candidate nodes by distance alone (v5)",
+        check_scenario=_check_scores_mode,
     )
 )
 

@@ -23,3 +23,16 @@ def test_no_share_where_the_plan_barely_leads_or_a_figure_is_missing():
     assert math.isnan(gap_share(small, "BC", "greedy controller (tuned)", "rush"))
     assert math.isnan(gap_share(_table(75.0, 70.0, 90.0), "IQL", "greedy controller (tuned)",
                                 "rush"))
+
+
+def test_the_strongest_controller_is_the_reference_where_the_study_has_several():
+    from study.report_protocol import NEAREST_CONTROLLER, strongest_controller
+
+    table = _table(75.0, 70.0, 90.0)
+    methods = ["BC", "greedy controller (tuned)", NEAREST_CONTROLLER, REFERENCE_METHOD]
+    assert strongest_controller(methods, table, "rush") == "greedy controller (tuned)"
+    table[(NEAREST_CONTROLLER, "rush", "net_profit")] = (82.0, 0.0, 0.0)
+    assert strongest_controller(methods, table, "rush") == NEAREST_CONTROLLER
+    # Against it the learner is behind: a stronger reference only shrinks its lead.
+    assert gap_share(table, "BC", NEAREST_CONTROLLER, "rush") == (75.0 - 82.0) / (90.0 - 82.0)
+    assert strongest_controller(methods[:2], table, "rush") == "greedy controller (tuned)"
