@@ -71,31 +71,29 @@ def test_presets_load_and_validate():
     from rl.dataset import MIXTURES
 
     # Every mixture but the deterministic expert's (the quick study's data, which came after
-    # the ladder's committed report; it is the `expert` rung without SAC's sampling).
-    assert set(MIXTURES) - set(ladder.mixtures) == {"expert-deterministic"}
+    # the ladder's committed report; it is the `expert` rung without SAC's sampling) and the
+    # plan's (a teacher of environment v5, where the scores pick the targets).
+    assert set(MIXTURES) - set(ladder.mixtures) == {"expert-deterministic", "plan",
+                                                    "plan-noisy", "plan-expert"}
     assert len(ladder.seeds) >= 3
     assert {"MAICQL", "BC", "IQL"} <= set(ladder.methods)
     assert set(ladder.scenarios) == {"calm", "turbulent"}
 
 
-def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios():
+def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios_with_the_learned_assignment():
     hard, quick = load_study("hard"), load_study("quick")
     assert hard.name == "hard" and hard.scenarios == ("rush", "fleet")
-    # Every learner setting is the quick preset's, except the ones pinned to what its
-    # committed report was made with: the expert's reward, action frame and budget, idle
-    # AUVs free (v3), the datasets, MAICQL's sampled actions, GAIL's budget and discriminator.
-    assert hard.reward == "net-profit-steps-energy10"
-    assert quick.overrides["auv.idle"] == "hold"
-    assert hard.overrides == {**quick.overrides, "auv.action_frame": "world", "auv.idle": "free"}
-    pinned = {"expert": {"steps": 40000}, "dataset": {"episodes": 40, "mixture": "expert"},
-              "maicql": {"n_action_samples": 10},
-              "gail": {"steps": 40000, "discriminator": {"gradient_penalty": 0.0}}}
-    for stage, settings in pinned.items():
-        assert hard.stages[stage] == {**quick.stages[stage], **settings}, stage
-        assert all(quick.stages[stage].get(key) != value for key, value in settings.items())
-    assert ({k: v for k, v in hard.stages.items() if k not in pinned}
-            == {k: v for k, v in quick.stages.items() if k not in pinned})
-    different = {"name", "scenarios", "reward", "overrides", "stages"}
+    # Environment v5 (the AUVs' scores pick the targets, the nearest nodes their candidates),
+    # the plan's decisions as the offline data, Eq. 10 as the training reward; every other
+    # learner setting is the quick preset's.
+    assert hard.reward == "net-profit-steps"
+    assert hard.overrides == {**quick.overrides, "auv.assignment": "scores",
+                              "auv.candidates_by": "distance"}
+    assert hard.stages["dataset"] == {**quick.stages["dataset"], "mixture": "plan"}
+    assert ({k: v for k, v in hard.stages.items() if k != "dataset"}
+            == {k: v for k, v in quick.stages.items() if k != "dataset"})
+    assert set(hard.methods) == {*quick.methods, "nearest-node controller"}
+    different = {"name", "scenarios", "reward", "overrides", "stages", "methods"}
     assert ({k: v for k, v in hard.model_dump().items() if k not in different}
             == {k: v for k, v in quick.model_dump().items() if k not in different})
 
