@@ -397,8 +397,13 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[str | int, ...]) -> list[st
 # Settings added after runs were keyed, left out of a study job's key at the value that
 # changes nothing (the behaviour before they existed), so those runs keep their keys; any
 # other value is in the key. Dotted paths into ScenarioConfig.
+# (The candidates' count and order change nothing in the allocator mode; in the scores mode
+# they are keyed whenever they differ from these values: a new default needs a new entry.)
 KEYED_ONLY_IF_CHANGED: dict[str, object] = {"auv.others_offsets": "diagonal",
-                                             "auv.idle": "free"}
+                                             "auv.idle": "free",
+                                             "auv.assignment": "allocator",
+                                             "auv.candidates": 8,
+                                             "auv.candidates_by": "priority"}
 
 
 def scenario_key_dict(config: ScenarioConfig) -> dict[str, Any]:

@@ -383,6 +383,19 @@ def test_later_auv_options_are_in_the_keys_and_their_unchanged_defaults_are_not(
     assert other[0].spec["scenario"]["auv"][field] == changed
 
 
+def test_the_learned_assignments_options_are_keyed_only_when_used(tmp_path):
+    """auv.assignment, auv.candidates and auv.candidates_by (v5) came after runs were keyed."""
+    plain = build_jobs(tiny_study(), tmp_path)
+    assert all(not {"assignment", "candidates", "candidates_by"} & set(j.spec["scenario"]["auv"])
+               for j in plain)
+    scores = {"max_steps": 30, "auv.action_frame": "target", "auv.assignment": "scores"}
+    learned = build_jobs(tiny_study(overrides=scores), tmp_path)
+    nearest = build_jobs(tiny_study(overrides={**scores, "auv.candidates_by": "distance"}),
+                         tmp_path)
+    assert len({j.key for j in (*plain, *learned, *nearest)}) == 3 * len(plain)
+    assert nearest[0].spec["scenario"]["auv"]["candidates_by"] == "distance"
+
+
 def test_only_the_first_seed_records(tmp_path):
     jobs = build_jobs(tiny_study(seeds=(0, 1)), tmp_path)
     recorded = {(j.context.method, j.context.seed): j.context.recorded
