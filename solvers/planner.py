@@ -50,8 +50,9 @@ class PlanSettings:
     study's "one seed, one result"). ``iterations=None`` searches for ``time_limit_s`` instead,
     with ``ortools_seconds`` of it for OR-Tools. 5000 iterations matched or beat 0.3 s of the
     timed search on the presets. By default the search starts from its own greedy
-    construction: OR-Tools' first solutions cost 10-30× the search's time and scored no better
-    on validation episodes (docs/experiment-log.md, "The plan's first solution")."""
+    construction: OR-Tools' first solutions cost 10-30× the search's time for +1.3 net profit
+    on ``fleet`` and −0.5 on ``rush`` (validation episodes, docs/experiment-log.md, "The
+    plan's first solution")."""
 
     # m/s, tried in turn after ``cruise_speeds`` fits them to the scenario's speed range;
     # None: DEFAULT_CRUISE_SPEEDS and the scenario's own top speed.
