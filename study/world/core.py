@@ -180,13 +180,16 @@ def action_size(config: ScenarioConfig) -> int:
 def spaces_mismatch(n_auvs: int, obs_dim: int, act_dim: int) -> str | None:
     """Why observations of ``obs_dim`` and actions of ``act_dim`` numbers are not those of a
     node-repair world of ``n_auvs`` AUVs (in either assignment mode); None if they are."""
-    n_candidates = act_dim - MOTION_SIZE
-    if n_candidates < 0:
-        return f"actions of size {act_dim}, the node-repair world's are of size >= {MOTION_SIZE}"
-    expected = ObservationLayout(n_auvs, n_candidates).size
-    if obs_dim != expected:
+    base = ObservationLayout(n_auvs).size
+    extra = obs_dim - base
+    if extra < 0 or extra % CANDIDATE_SIZE:
         return (f"observations of size {obs_dim}, the node-repair world's with {n_auvs} AUVs "
-                f"and actions of size {act_dim} are of size {expected}")
+                f"are of size {base} (+ {CANDIDATE_SIZE} per candidate under score assignment)")
+    n_candidates = extra // CANDIDATE_SIZE
+    if act_dim != MOTION_SIZE + n_candidates:
+        return (f"actions of size {act_dim}, the node-repair world's are of size "
+                f"{MOTION_SIZE + n_candidates} (with observations of size {obs_dim}: "
+                f"{n_candidates} candidates)")
     return None
 
 
