@@ -136,7 +136,7 @@ class ObservationLayout:
     def candidate(self, k: int, slot: str) -> slice | int:
         """Where ``slot`` of candidate row k sits (a slice for a slot of several numbers)."""
         base = self.candidates_start + CANDIDATE_SIZE * k + _CANDIDATE_OFFSETS[slot]
-        width = dict((name, w) for name, w, _ in CANDIDATE_SLOTS)[slot]
+        width = _CANDIDATE_WIDTHS[slot]
         return slice(base, base + width) if width > 1 else base
 
     def candidate_slots(self, slot: str) -> np.ndarray:
@@ -165,6 +165,7 @@ def _build_layout() -> None:
 _build_layout()
 _CANDIDATE_OFFSETS = {name: sum(w for _, w, _ in CANDIDATE_SLOTS[:i])
                       for i, (name, _, _) in enumerate(CANDIDATE_SLOTS)}
+_CANDIDATE_WIDTHS = {name: width for name, width, _ in CANDIDATE_SLOTS}
 
 
 def candidate_count(config: ScenarioConfig) -> int:

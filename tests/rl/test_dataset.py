@@ -32,15 +32,19 @@ ROOT = Path(__file__).resolve().parents[2]
 OVERRIDES = {"max_steps": 40, "n_nodes": 8}
 
 
-@pytest.fixture(scope="module")
-def expert_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("expert")
-    config = ExpertConfig(scenario="calm", overrides=OVERRIDES, steps=480, seed=1, n_worlds=4,
-                          checkpoint_every=160, eval_episodes=2,
+def _train_expert(out: Path, overrides: dict, steps: int, eval_episodes: int) -> Path:
+    """A tiny MAISAC expert on `calm` (the scenario shrunk by ``overrides``) in ``out``."""
+    config = ExpertConfig(scenario="calm", overrides=overrides, steps=steps, seed=1, n_worlds=4,
+                          checkpoint_every=160, eval_episodes=eval_episodes,
                           sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
                                         hidden=(32, 32)))
     MAISACTrainer(config, out).train(progress=False)
     return out
+
+
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory) -> Path:
+    return _train_expert(tmp_path_factory.mktemp("expert"), OVERRIDES, 480, 2)
 
 
 @pytest.fixture(scope="module")
@@ -307,15 +311,9 @@ def test_the_checksum_covers_the_metadata_and_version_1_files_still_load(expert_
 @pytest.fixture(scope="module")
 def scores_expert_run(tmp_path_factory) -> Path:
     """An expert of environment v5 (the scores pick the targets): the teacher mixtures' world."""
-    out = tmp_path_factory.mktemp("scores-expert")
     overrides = {**OVERRIDES, "auv.action_frame": "target", "auv.assignment": "scores",
                  "auv.candidates": 4}
-    config = ExpertConfig(scenario="calm", overrides=overrides, steps=160, seed=1, n_worlds=4,
-                          checkpoint_every=160, eval_episodes=1,
-                          sac=SACConfig(learning_starts=80, batch_size=32, buffer_size=2000,
-                                        hidden=(32, 32)))
-    MAISACTrainer(config, out).train(progress=False)
-    return out
+    return _train_expert(tmp_path_factory.mktemp("scores-expert"), overrides, 160, 1)
 
 
 @pytest.mark.parametrize("mixture", ["plan", "plan-noisy", "plan-expert"])
