@@ -14,10 +14,12 @@ import itertools
 import math
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
 
 import torch
 from torch import nn
+
+# Called through this module's name, so that tests can set the flags here (tests/conftest.py).
+from study.world.cpu import cpu_flags
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # the usual clamp of SAC/CQL actors
 CPU = torch.device("cpu")
@@ -163,18 +165,6 @@ def bf16_autocast(device: torch.device, enabled: bool) -> torch.autocast:
 
 
 BF16_CPU_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})  # what makes a CPU's bf16 matmuls fast
-
-
-def cpu_flags() -> frozenset[str]:
-    """The CPU's feature flags as Linux lists them; empty where they cannot be read."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return frozenset()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            return frozenset(line.partition(":")[2].split())
-    return frozenset()
 
 
 def warn_if_bf16_is_emulated(device: torch.device, precision: str) -> None:

@@ -34,6 +34,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from contextlib import contextmanager
 from typing import Any, Protocol, TextIO
 
+from rich.console import Console
+
 from study.world.config import ConfigError
 from study.world.interrupts import children_ignore_interrupts
 from study.world.progress import Clock, Progress
@@ -481,9 +483,9 @@ class Schedule:
             self._predicted_s += predicted
             self._paced_s += took
 
-    def running_note(self) -> str:
-        """Every running job: 'label d/t' where it reported its steps, else 'label Ns' (the
-        seconds since it started: an evaluation or a plan reports no steps)."""
+    def running_rows(self) -> list[str]:
+        """One row per running job: 'label d/t' where it reported its steps, else 'label Ns'
+        (the seconds since it started: an evaluation or a plan reports no steps)."""
         parts = []
         for key, began in self.started.items():
             report = self.progress_of(self.jobs[key]) if self.progress_of is not None else None
@@ -491,32 +493,32 @@ class Schedule:
                 parts.append(f"{self.jobs[key].label} {report[0]}/{report[1]}")
             else:
                 parts.append(f"{self.jobs[key].label} {self.clock() - began:.0f}s")
-        return ", ".join(parts)
+        return parts
 
 
 def run_graph(jobs: Sequence[GraphJob], backend: Backend, function: Callable[[Any], Any],
               progress: bool = True, label: str = "study", clock: Clock = time.monotonic,
               progress_of: Callable[[Any], tuple[int, int] | None] | None = None,
-              stream: TextIO | None = None) -> dict[str, str]:
+              stream: TextIO | None = None,
+              console: Console | None = None) -> dict[str, str]:
     """Run ``function(job)`` for every job once its ``needs`` (keys of other jobs in ``jobs``;
     keys not in ``jobs`` count as finished) have finished, at most ``backend.slots`` at a time,
     in ``Schedule.next_jobs``'s order (longest remaining chain first, after the probes).
     Returns {failed job key: message}; jobs downstream of a failure are skipped, not counted as
-    failed. ``progress_of(job)``: the (steps done, steps) a running job reported, for the line
-    and the ETA."""
+    failed. ``progress_of(job)``: the (steps done, steps) a running job reported, for its row
+    and the ETA. ``stream``/``console``: where the progress goes (``Progress``)."""
     schedule = Schedule(jobs, getattr(backend, "slots", 1), clock, progress_of)
     running: dict[Any, GraphJob] = {}
     per_stage = Counter(job.stage for job in jobs)
     finished_per_stage: Counter[str] = Counter()
 
     def note() -> str:
-        counts = " · ".join(f"{stage} {finished_per_stage[stage]}/{count}"
-                            for stage, count in per_stage.items())
-        now = schedule.running_note()
-        return f"{now} | {counts}" if now else counts
+        return " · ".join(f"{stage} {finished_per_stage[stage]}/{count}"
+                          for stage, count in per_stage.items())
 
     with Progress(len(jobs), label, enabled=progress, clock=clock, stream=stream,
-                  remaining=schedule.eta_s) as bar:
+                  remaining=schedule.eta_s, rows=schedule.running_rows,
+                  console=console) as bar:
         while schedule.waiting or running:
             for _ in schedule.skip_blocked():
                 bar.advance(note=note())

@@ -38,7 +38,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from study.machine import MACHINE_KEYS, describe_machine, git_commit
+from study.machine import describe_machine, git_commit, same_kernels
 from study.results import slug
 from study.world.config import (
     ConfigError,
@@ -577,7 +577,7 @@ def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) ->
     # its CPU features and numeric libraries (study/machine.py says why).
     machines = earlier.get("machines", []) if path.exists() else []
     here = describe_machine()
-    if not machines or any(machines[-1].get(k) != here[k] for k in MACHINE_KEYS):
+    if not machines or not same_kernels(machines[-1], here):
         machines.append(here)
     manifest = {
         "study": config.model_dump(mode="json"),

@@ -1,5 +1,11 @@
-"""A small progress line with rate and ETA for long loops (stderr, one line, rewritten), and
-the channel through which a study's job reports its steps to the study (``reporting_to``)."""
+"""Progress with rate and ETA for long loops, and the channel through which a study's job
+reports its steps to the study (``reporting_to``).
+
+On a terminal the display is ``rich``'s live view: a summary row (done / total, elapsed, ETA,
+a note such as the study's stage counts) over one row per running job, cropped to the
+terminal's width and redrawn in place; when the loop ends it is replaced by one final summary
+line. Anywhere else (CI, a log file, ``nohup``) it writes plain lines, at most one every
+``PLAIN_EVERY_S`` seconds plus the first and the last, with no control characters."""
 
 from __future__ import annotations
 
@@ -7,17 +13,23 @@ import contextlib
 import json
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TextIO
 
+from rich.console import Console, Group
+from rich.live import Live
+from rich.text import Text
+
 Clock = Callable[[], float]  # seconds, monotonic; injected so that tests need not wait
-LINE_WIDTH = 200  # characters of the line drawn (a terminal wraps what is longer)
 # How far the ETA shown may move between two redraws: within a factor of the previous one
 # less the time since (Progress.shown_eta); below ETA_FREE_S it may grow to that times the
 # factor, since the factor of a few seconds is a few seconds.
 ETA_JUMP = 1.5
 ETA_FREE_S = 10.0
+REDRAW_S = 0.2  # the live view redraws at most five times a second
+PLAIN_EVERY_S = 10.0  # off a terminal: one line at most this often (a log stays readable)
+PLAIN_WIDTH = 240  # off a terminal a line is cut here (no terminal wraps it, an editor might)
 
 # Where every Progress of this process reports (done, total), set by ``reporting_to``.
 _report: Callable[[int, int], None] | None = None
@@ -28,35 +40,55 @@ class Progress:
 
     def __init__(self, total: int, label: str, unit: str = "job", stream: TextIO | None = None,
                  start_at: int = 0, enabled: bool = True, clock: Clock = time.perf_counter,
-                 remaining: Callable[[], float | None] | None = None):
+                 remaining: Callable[[], float | None] | None = None,
+                 rows: Callable[[], Sequence[str]] | None = None,
+                 console: Console | None = None, plain_every_s: float = PLAIN_EVERY_S):
         """``start_at``: work already done before this run (a resumed job); the rate and the
         ETA count only what this run does. ``enabled=False`` draws nothing. ``remaining``:
         the seconds left, from a model of the work (the study's); without it the ETA
         extrapolates the rate of ``unit``s. Either way the ETA shown is smoothed between
-        redraws (``shown_eta``)."""
+        redraws (``shown_eta``). ``rows``: the lines under the summary (the running jobs).
+        ``console``: where to draw (a test's recording console); else one on ``stream``
+        (stderr by default), live if that is a terminal, plain lines if not."""
         self.enabled = enabled
         self.total = max(total, 1)
         self.label = label
         self.unit = unit
-        self.stream = stream if stream is not None else sys.stderr
         self.done = start_at
         self._start_at = start_at
         self._clock = clock
         self._remaining = remaining
+        self._rows = rows
+        self._plain_every_s = plain_every_s
+        self.console = console if console is not None else Console(
+            file=stream if stream is not None else sys.stderr, highlight=False)
+        self.live = self.console.is_terminal
+        self._view: Live | None = None
         self.start = clock()
         self._last_draw = -float("inf")
         self._shown: tuple[float, float] | None = None  # (the ETA last drawn, when)
+        self._note = ""  # the note last drawn (the final line keeps it)
+        self._last_plain = ""  # the plain line last written (the end does not repeat it)
 
     def __enter__(self) -> Progress:
+        if self.enabled and self.live:
+            # Redrawn by hand (auto_refresh off): no thread, and a test sees every frame.
+            self._view = Live(console=self.console, auto_refresh=False, transient=True,
+                              redirect_stdout=False, redirect_stderr=False)
+            self._view.start()
         self._draw(force=True)
         return self
 
     def __exit__(self, *exc: object) -> None:
         if not self.enabled:
             return
-        self._draw(force=True)
-        self.stream.write("\n")
-        self.stream.flush()
+        if self._view is None:
+            self._draw(force=True)
+            return
+        summary = self._summary(self._note)
+        self._view.stop()  # transient: the live rows go, the final line stays
+        self._view = None
+        self.console.print(Text(summary), no_wrap=True, overflow="ellipsis", crop=True)
 
     def advance(self, n: int = 1, note: str = "") -> None:
         self.done += n
@@ -65,12 +97,13 @@ class Progress:
         self._draw(note=note)
 
     def refresh(self, note: str = "") -> None:
-        """Draw the line again (at most five times a second) without advancing."""
+        """Draw again (at most five times a second; off a terminal, once in
+        ``plain_every_s``) without advancing."""
         self._draw(note=note)
 
     def line(self, note: str = "") -> str:
-        """The line as it would be drawn now."""
-        return self._line(note)[0]
+        """The summary as it would be drawn now (without moving the ETA's smoothing)."""
+        return self._format(note, self.shown_eta(self._estimate(), self._clock()))
 
     def shown_eta(self, left: float | None, now: float) -> float | None:
         """The ETA to show for the estimate ``left`` (None: unknown) at ``now``: ``left``
@@ -85,34 +118,61 @@ class Progress:
         projected = max(shown - (now - at), 0.0)
         return min(max(left, projected / ETA_JUMP), max(projected, ETA_FREE_S) * ETA_JUMP)
 
-    def _line(self, note: str) -> tuple[str, float | None]:
-        now = self._clock()
-        elapsed = now - self.start
-        rate = (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
+    def _estimate(self) -> float | None:
         if self._remaining is not None:
-            left = self._remaining()
-            speed = ""
-        else:
-            left = (self.total - self.done) / rate if rate > 0 else None
-            speed = f", {rate:6.2f} {self.unit}/s"
-        left = self.shown_eta(left, now)
+            return self._remaining()
+        rate = self._rate()
+        return (self.total - self.done) / rate if rate > 0 else None
+
+    def _rate(self) -> float:
+        elapsed = self._clock() - self.start
+        return (self.done - self._start_at) / elapsed if elapsed > 0 else 0.0
+
+    def _format(self, note: str, left: float | None) -> str:
+        elapsed = self._clock() - self.start
+        speed = "" if self._remaining is not None else f", {self._rate():6.2f} {self.unit}/s"
         eta = "    ?" if left is None else f"{left:5.0f}s"
-        text = (f"{self.label}: {self.done}/{self.total} {self.unit}s "
-                f"[{elapsed:5.0f}s elapsed{speed}, ETA {eta}] {note}")
-        return text[:LINE_WIDTH], left
+        return (f"{self.label}: {self.done}/{self.total} {self.unit}s "
+                f"[{elapsed:5.0f}s elapsed{speed}, ETA {eta}] {note}").rstrip()
+
+    def _summary(self, note: str) -> str:
+        """The summary row with the ETA as last drawn (moved on by the time since)."""
+        left = None
+        if self._shown is not None:
+            shown, at = self._shown
+            left = max(shown - (self._clock() - at), 0.0) if self.done < self.total else 0.0
+        return self._format(note, left)
 
     def _draw(self, force: bool = False, note: str = "") -> None:
         if not self.enabled:
             return
         now = self._clock()
-        if not force and now - self._last_draw < 0.2 and self.done < self.total:
+        finished = self.done >= self.total
+        every = REDRAW_S if self._view is not None else self._plain_every_s
+        if not force and not finished and now - self._last_draw < every:
             return
         self._last_draw = now
-        text, left = self._line(note)
+        self._note = note
+        left = self.shown_eta(self._estimate(), now)
         if left is not None:
             self._shown = (left, now)
-        self.stream.write("\r" + text)
-        self.stream.flush()
+        summary = self._format(note, left)
+        rows = list(self._rows()) if self._rows is not None else []
+        if self._view is not None:
+            lines = [Text(summary, no_wrap=True, overflow="ellipsis")]
+            lines += [Text(f"  {row}", no_wrap=True, overflow="ellipsis") for row in rows]
+            self._view.update(Group(*lines), refresh=True)
+            return
+        text = _printable(summary + (f" | {', '.join(rows)}" if rows else ""))[:PLAIN_WIDTH]
+        if text != self._last_plain:
+            self._last_plain = text
+            self.console.file.write(text + "\n")
+            self.console.file.flush()
+
+
+def _printable(text: str) -> str:
+    """``text`` without control characters (a job's label could hold one)."""
+    return "".join(c if c.isprintable() else " " for c in text)
 
 
 @contextlib.contextmanager

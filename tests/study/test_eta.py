@@ -312,7 +312,7 @@ def test_the_line_moves_at_most_by_a_bounded_factor_between_redraws():
     clock = FakeClock()
     estimates = iter([100.0, 1000.0, 101.0, 3.0, 0.5, 0.0, 0.0])
     stream = io.StringIO()
-    with Progress(3, "study", clock=clock, stream=stream,
+    with Progress(3, "study", clock=clock, stream=stream, plain_every_s=0.0,
                   remaining=lambda: next(estimates)) as bar:  # first redraw: 100 as it is
         for _ in range(4):
             clock.now += POLL_S
@@ -321,8 +321,9 @@ def test_the_line_moves_at_most_by_a_bounded_factor_between_redraws():
         bar.advance(3)
     shown = [float(x) for x in re.findall(r"ETA +(\d+)s", stream.getvalue())]
     # A one-poll outlier (1000) shows as 99 × 1.5; back to 101; down to 3 and 0.5 by the
-    # factor each redraw; the end, 0, at once (and again as the line closes).
-    assert shown == [100.0, 148.0, 101.0, 67.0, 44.0, 0.0, 0.0]
+    # factor each redraw; the end, 0, at once (the line that closes it is the same one, so it
+    # is not written twice).
+    assert shown == [100.0, 148.0, 101.0, 67.0, 44.0, 0.0]
     assert ETA_JUMP == 1.5
 
 

@@ -594,7 +594,7 @@ def test_the_costs_file_gives_every_policys_decision_time_beside_its_score(finis
 
 
 def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
-    from study.machine import MACHINE_KEYS, describe_machine
+    from study.machine import LIBRARIES_KEY, MACHINE_KEYS, describe_machine
     from study.pipeline import write_manifest
 
     config, root, _ = finished
@@ -613,6 +613,21 @@ def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
     assert len(machines) == 2 and machines[1]["cpu_features"] == here["cpu_features"]
     write_manifest(config, build_jobs(config, runs), runs)  # the same machine again: no entry
     assert len(json.loads(path.read_text())["machines"]) == 2
+
+    def resumed_after(last: dict) -> list[dict]:
+        path.write_text(json.dumps(dict(earlier, machines=[last])))
+        write_manifest(config, build_jobs(config, runs), runs)
+        return json.loads(path.read_text())["machines"]
+
+    # A manifest from before the loaded libraries were recorded: the same machine all the same.
+    old = {k: v for k, v in here.items() if k != LIBRARIES_KEY}
+    assert resumed_after(old) == [old]
+    # The same build of OpenBLAS on other kernels (OPENBLAS_CORETYPE): another machine.
+    other = copy.deepcopy(here)
+    blas = next(lib for lib in other[LIBRARIES_KEY] if lib["user_api"] == "blas")
+    blas["architecture"] = "Haswell" if blas["architecture"] == "SkylakeX" else "SkylakeX"
+    machines = resumed_after(other)
+    assert len(machines) == 2 and machines[0] == other
 
 
 def test_report_names_the_training_reward_and_the_warm_start():

@@ -7,7 +7,7 @@ from __future__ import annotations
 import io
 
 from study.executors import Schedule, run_graph
-from study.world.progress import Progress, read_progress, reporting_to
+from study.world.progress import PLAIN_EVERY_S, Progress, read_progress, reporting_to
 from tests.study.fakes import FakeClock, FakeJob
 
 
@@ -97,10 +97,10 @@ def test_a_running_job_that_reports_its_steps_is_estimated_from_them():
     assert schedule.remaining_s("expert-a") == 70.0  # no report: prior minus elapsed
     reports["expert-a"] = (20, 100)  # 20 steps in 30 s: 1.5 s a step, 80 steps left
     assert schedule.remaining_s("expert-a") == 120.0
-    assert schedule.running_note() == "expert-a 20/100"
+    assert schedule.running_rows() == ["expert-a 20/100"]
     schedule.start(jobs[8])  # an evaluation: no steps to report, its seconds so far instead
     clock.now = 42.0
-    assert schedule.running_note() == "expert-a 20/100, evaluate-0 12s"
+    assert schedule.running_rows() == ["expert-a 20/100", "evaluate-0 12s"]
 
 
 def test_jobs_start_longest_remaining_chain_first():
@@ -134,12 +134,16 @@ def test_the_progress_line_has_an_eta_from_the_start_and_each_running_jobs_steps
     reports = {"expert-a": (10, 100)}
     run_graph(study_graph(), backend, lambda job: None, progress=True, label="study x",
               clock=clock, progress_of=lambda job: reports.get(job.key), stream=stream)
-    lines = stream.getvalue().split("\r")[1:]
+    lines = stream.getvalue().splitlines()
     assert lines[0].startswith("study x: 0/11 jobs [    0s elapsed, ETA   400s]")
     # After the stall: 10 of expert-a's 100 steps in 10 s, so 90 s left of it.
     assert lines[1].startswith("study x: 0/11 jobs [   10s elapsed, ETA ")
-    assert "expert-a 10/100, expert-b 10s | expert 0/2 · dataset 0/2" in lines[1]
+    assert "expert 0/2 · dataset 0/2" in lines[1]
+    assert lines[1].endswith(" | expert-a 10/100, expert-b 10s")
     assert lines[-1].startswith("study x: 11/11 jobs [  415s elapsed, ETA     0s]")
+    # Not a terminal: plain lines at most every 10 s (and the last), no control characters.
+    assert all(c.isprintable() for line in lines for c in line)
+    assert len(lines) <= 415 / PLAIN_EVERY_S + 2
 
 
 def test_a_job_reports_its_steps_through_a_file_at_most_once_a_second(tmp_path):
