@@ -3,11 +3,15 @@
 Both answer ``complete(messages, round_index, request_index) -> Completion``. The live client
 POSTs ``{"model", "messages", "temperature"}`` to ``<base_url>/chat/completions`` (the OpenAI
 protocol; ``base_url`` ends in ``/v1`` for OpenAI itself) and reads
-``choices[0].message.content``. It retries a timeout, a refused or reset connection, HTTP 429
-and HTTP 5xx, up to ``max_retries`` more times, waiting ``backoff_s · 2^attempt`` (or the
-server's ``Retry-After``, at most ``MAX_RETRY_AFTER_S``) in between; any other answer fails at
-once. The API key goes in the ``Authorization`` header and nowhere else: it is not part of
-any object this module returns, and it is never written to the audit log.
+``choices[0].message.content``. It retries a timeout, a connection that fails or breaks
+while it connects, sends or reads (any ``OSError``: refused, reset, closed), a broken HTTP
+response (any ``http.client.HTTPException``: a body cut short, a bad status line), HTTP 429 and
+HTTP 5xx, up to ``max_retries`` more times, waiting ``backoff_s · 2^attempt`` (or the server's
+``Retry-After``, at most ``MAX_RETRY_AFTER_S``) in between; each failed attempt is a line of
+the ``Completion``'s ``errors`` (the audit log's response record), or of the ``ChatError`` when
+no attempt succeeds. Any other answer fails at once. The API key goes in the ``Authorization``
+header and nowhere else: it is not part of any object this module returns, and it is never
+written to the audit log.
 
 The replay client serves the responses of an audit log in order, keyed by (round, request
 index), and refuses a request whose messages differ from the recorded ones: a replay is the
@@ -16,6 +20,7 @@ same run, or an error that says where it diverged.
 
 from __future__ import annotations
 
+import http.client
 import json
 import time
 import urllib.error
@@ -86,17 +91,13 @@ class HTTPChatClient:
                     raise ChatError(f"HTTP {err.code} from {url}: {detail}") from None
                 errors.append(f"HTTP {err.code}: {detail}")
                 wait = _retry_after(err, wait)
-            except TimeoutError as err:
-                errors.append(f"timeout after {self.timeout_s:g} s ({err})")
-            except urllib.error.URLError as err:
-                if isinstance(err.reason, TimeoutError):
-                    errors.append(f"timeout after {self.timeout_s:g} s")
-                elif isinstance(err.reason, ConnectionError | OSError):
-                    errors.append(f"connection failed: {err.reason}")
-                else:
+            except urllib.error.URLError as err:  # raised while connecting or sending
+                if not isinstance(err.reason, OSError):
                     raise ChatError(f"{url}: {err.reason}") from None
-            except ConnectionError as err:
-                errors.append(f"connection failed: {err}")
+                errors.append(_transport_failure(err.reason, self.timeout_s))
+            # Raised bare while the response is read: its status line, headers or body.
+            except (http.client.HTTPException, OSError) as err:
+                errors.append(_transport_failure(err, self.timeout_s))
             if attempt < self.max_retries:
                 self.sleep(wait)
         raise ChatError(f"no answer from {url} after {self.max_retries + 1} attempts: "
@@ -114,12 +115,31 @@ def _content_of(payload: bytes) -> str:
     return content
 
 
+def _transport_failure(err: http.client.HTTPException | OSError, timeout_s: float) -> str:
+    """One attempt's failure to connect, send or read, as one line."""
+    if isinstance(err, TimeoutError):
+        return f"timeout after {timeout_s:g} s"
+    if isinstance(err, http.client.IncompleteRead):
+        expected = "" if err.expected is None else f" of {len(err.partial) + err.expected}"
+        return f"response cut short: {len(err.partial)}{expected} bytes read"
+    if isinstance(err, http.client.RemoteDisconnected):
+        return f"connection closed before a response: {err}"
+    if isinstance(err, http.client.HTTPException):  # its text may be the server's own line
+        return f"broken HTTP response: {type(err).__name__}: {_one_line(str(err))}"
+    return f"connection failed: {err}"
+
+
+def _one_line(text: str) -> str:
+    """``text`` (a server's words) fit for a one-line error."""
+    return " ".join(text.split())[:300]
+
+
 def _error_detail(err: urllib.error.HTTPError) -> str:
     try:
         text = err.read(2000).decode("utf-8", "replace")
-    except OSError:
+    except (http.client.HTTPException, OSError):  # an error body cut short says nothing
         text = ""
-    return " ".join(text.split())[:300] or str(err.reason)
+    return _one_line(text) or str(err.reason)
 
 
 def _retry_after(err: urllib.error.HTTPError, default: float) -> float:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import annotated_types
+import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 PRESET_DIR = Path(__file__).parent / "scenarios"
@@ -473,36 +474,9 @@ def scenario_to_toml(config: ScenarioConfig) -> str:
     return to_toml(config.model_dump(mode="json"))
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"')
-        return f'"{escaped}"'
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} to TOML")
-
-
-def to_toml(data: Mapping[str, Any], prefix: str = "") -> str:
-    scalars = []
-    tables = []
-    arrays_of_tables = []
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            tables.append((key, value))
-        elif isinstance(value, (list, tuple)) and value and isinstance(value[0], Mapping):
-            arrays_of_tables.append((key, value))
-        else:
-            scalars.append(f"{key} = {_toml_value(value)}")
-    out = "\n".join(scalars) + ("\n" if scalars else "")
-    for key, value in tables:
-        name = f"{prefix}{key}"
-        out += f"\n[{name}]\n" + to_toml(value, f"{name}.")
-    for key, items in arrays_of_tables:
-        name = f"{prefix}{key}"
-        for item in items:
-            out += f"\n[[{name}]]\n" + to_toml(item, f"{name}.")
-    return out
+def to_toml(data: Mapping[str, Any]) -> str:
+    """``data`` as TOML that ``tomllib`` reads back equal to it: a key such as ``"auv.idle"``
+    stays one quoted key (not a nested table), and every string and key is escaped."""
+    # One-line strings: tomli-w writes a multi-line string's "\r\n" as "\n" (and TOML lets a
+    # reader normalise its newlines), so the file would not say exactly what ran.
+    return tomli_w.dumps(data, multiline_strings=False)

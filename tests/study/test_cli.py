@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -102,4 +103,5 @@ def test_bad_arguments_are_one_line_exit_2(tmp_path, args, expected):
 def test_scenario_command_prints_the_resolved_config():
     result = cli("scenario", "--scenario", "turbulent", "--set", "n_auvs=3")
     assert result.returncode == 0
-    assert "n_auvs = 3" in result.stdout and "[[current.vortices]]" in result.stdout
+    assert "n_auvs = 3" in result.stdout
+    assert len(tomllib.loads(result.stdout)["current"]["vortices"]) == 4
