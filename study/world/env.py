@@ -81,22 +81,22 @@ the input and the learned experts headed only loosely for their targets. v2:
 ``auv.action_frame="target"`` added (the default, ``"world"``, is v1's): an action's direction
 is then read in the frame whose x axis points at the AUV's target (the observation's
 ``target_direction``; the world frame without a target), so heading straight for the target
-is one constant action and the speed along the way one number (docs/model.md, "Thrift").
+is one constant action and the speed along the way one number (docs/experiment-log.md, "Thrift").
 v3: ``auv.others_offsets="squashed"`` added (the default, ``"diagonal"``, is v1's): each other
 AUV's offset is divided by d + d_s (its distance plus the safety distance of Eq. 17), a vector
-of length d / (d + d_s), so the 5-10 m between a collision and the safety distance span
-0.33-0.5 of the input where the diagonal scale gives 0.018-0.035 (the learned experts flew into
-AUVs holding station to repair: docs/model.md, "Thrift"). v4: ``auv.idle="hold"`` added (the
+of length d / (d + d_s), so the 5-10 m between a collision and the safety distance span 0.33-0.5
+of the input where the diagonal scale gives 0.018-0.035 (the learned experts flew into AUVs
+holding station to repair: docs/experiment-log.md, "Thrift"). v4: ``auv.idle="hold"`` added (the
 default, ``"free"``, is v3's): an AUV without a target holds station, its action ignored, as
 while repairing. The learned experts never met an idle AUV in training (nothing was left to
-repair before their budget ran out), so what they did without a target was an untrained
-guess: they drifted at 0.1-0.8 m/s and met the next failure further away than a stop would
-have left them (docs/model.md, "Idle AUVs"). v5: ``auv.assignment="scores"`` added (the
-default, ``"allocator"``, is v4's): the AUVs' scores pick the targets (above). In v4 the
-allocator decided every step which node each AUV went to, so a learner could only choose its
-speed and path; the plan's lead over the greedy controller on the hard scenarios comes from
-which node each AUV visits and when, the choice Eq. 11 optimises over β (docs/model.md, "The
-learned assignment").
+repair before their budget ran out), so what they did without a target was an untrained guess:
+they drifted at 0.1-0.8 m/s and met the next failure further away than a stop would have left
+them (docs/experiment-log.md, "Idle AUVs"). v5: ``auv.assignment="scores"`` added (the default,
+``"allocator"``, is v4's): the AUVs' scores pick the targets (above). In v4 the allocator
+decided every step which node each AUV went to, so a learner could only choose its speed and
+path; the plan's lead over the greedy controller on the hard scenarios comes from which node
+each AUV visits and when, the choice Eq. 11 optimises over β (docs/model.md, "The learned
+assignment").
 """
 
 from __future__ import annotations

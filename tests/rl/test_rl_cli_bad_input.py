@@ -1,6 +1,6 @@
 """Every bad input of ``python -m rl`` gives one line ``error: ...`` on stderr, exit status 2, no
 traceback, and writes nothing — nor changes anything in a run it was asked to resume: one row
-per case (the README's promise, kept from regressing)."""
+per case (docs/usage.md's promise, kept from regressing)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Every bad input of ``python -m study`` gives one line ``error: ...``, exit status 2, no
-traceback, and writes nothing: one row per case (the README's promise, kept from regressing)."""
+traceback, and writes nothing: one row per case (docs/usage.md's promise, kept from regressing)."""
 
 from __future__ import annotations
 

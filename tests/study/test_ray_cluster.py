@@ -1,10 +1,10 @@
-"""Ray as a user starts it (README, "A Ray cluster"): a head and a second raylet on loopback,
+"""Ray as a user starts it (docs/usage.md, "A Ray cluster"): a head and a second raylet on loopback,
 with token authentication (Ray 2.61 refuses a cluster without), run the smoke study through
 ``--executor ray --address``, and its results.csv equals the serial run's byte for byte.
 
 (A study driver SIGKILLed while it runs a local Ray instance leaves that instance's
 DashboardAgent and RuntimeEnvAgent running — tried the way tests/study/test_executors.py tests
-the pool, they were still there after 20 s — so the README says to run ``ray stop``.)"""
+the pool, they were still there after 20 s — so docs/usage.md says to run ``ray stop``.)"""
 
 from __future__ import annotations
 

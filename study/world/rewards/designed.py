@@ -271,7 +271,7 @@ register_designed_reward(DesignedReward(
 # The same with energy priced K times Eq. 10's ω in training, K in THRIFT_FACTORS. Under the
 # discount (γ = 0.995) and the approach shaping, which both pay for arriving sooner, the expert
 # trained at Eq. 10's own price flies at full speed; a dearer energy slows it down, at the risk
-# of repairs missed by the time limit (docs/model.md, "Thrift", measures each K).
+# of repairs missed by the time limit (docs/experiment-log.md, "Thrift", measures each K).
 THRIFT_FACTORS = (5, 10, 15, 20)
 for _factor in THRIFT_FACTORS:
     register_designed_reward(DesignedReward(
@@ -286,7 +286,8 @@ for _factor in THRIFT_FACTORS:
 # Energy priced at Eq. 10's ω up to the energy of a 1 m/s cruise, and K × ω above it, K in
 # CRUISE_FACTORS. A uniformly dearer price (above) also pays for crawling: in turbulent water
 # the energy×20 expert drifted with the current and missed repairs. 1 m/s is the cruise at
-# which the greedy controller scores best in both quick scenarios (docs/model.md, "Thrift").
+# which the greedy controller scores best in both quick scenarios (docs/experiment-log.md,
+# "Thrift").
 # Above the knee a step's charge grows by 3·0.01225·K·v² per m/s (×10 scale), against the
 # approach shaping's 1 per m/s: K = 20 still pays to fly at ≈ 1.17 m/s, K = 40 puts the
 # best speed at the knee itself.
