@@ -1,4 +1,5 @@
-"""Project sessions: ``nox -s tests``, ``nox -s lint``, ``nox -s study``, ``nox -s bench -- SUITE``.
+"""Project sessions: ``nox -s tests``, ``nox -s lint``, ``nox -s study``, ``nox -s bench -- SUITE``,
+``nox -s mutants``.
 
 Heavy installs happen once per session venv; ``nox -R`` reuses them locally. torch is installed
 as ``torch==2.13.0`` *before* the project, so that no bare ``torch`` requirement pulls a
@@ -77,3 +78,13 @@ def bench(session: nox.Session) -> None:
                     external=True)
         env["D3RLPY_PYTHON"] = str(python)
     session.run("python", "-m", "benchmarks", *(session.posargs or ["env"]), env=env)
+
+
+@nox.session(python=PYTHON)
+def mutants(session: nox.Session) -> None:
+    """Mutation testing (mutmut 3): each module of tools/mutants.py's table against the tests
+    that cover it; prints each module's kill rate and every mutant not killed. ``nox -s mutants
+    -- study/world/metrics.py`` runs one module (``--resume`` keeps the work folders). Not part
+    of ``nox -s tests``: the whole table is meant to fit an hour on 2 cores."""
+    _install(session, "test", "mutants")
+    session.run("python", "tools/mutants.py", *session.posargs)

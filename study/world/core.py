@@ -42,7 +42,12 @@ import numpy as np
 
 from study.world.allocation import NO_TARGET, _greedy_world, get_allocator, greedy_allocation
 from study.world.config import ScenarioConfig
-from study.world.energy import drag_exponent, drag_power_coefficient, propulsion_power_w
+from study.world.energy import (
+    drag_exponent,
+    drag_power_coefficient,
+    mean_relative_velocity,
+    propulsion_power_w,
+)
 from study.world.kernels import world_helper, world_kernel
 from study.world.nodes import repair_priority
 from study.world.ocean import CurrentField, current_at
@@ -440,8 +445,8 @@ def _move_and_spend(s, p, vortices, background, actions, step_energy, b: int, j:
     #    Eq. 7 (or Eq. 5 when holding station): power at that mean speed, times dt.
     cxm, cym = current_at(0.5 * (x0 + x1), 0.5 * (y0 + y1), vortices, background)
     cx1, cy1 = current_at(x1, y1, vortices, background)
-    mean_x = ((gx - cx0) + (gx - cxm) + (gx - cx1)) / 3.0
-    mean_y = ((gy - cy0) + (gy - cym) + (gy - cy1)) / 3.0
+    mean_x = mean_relative_velocity(gx - cx0, gx - cxm, gx - cx1)
+    mean_y = mean_relative_velocity(gy - cy0, gy - cym, gy - cy1)
     mean_speed = math.sqrt(mean_x * mean_x + mean_y * mean_y)
     energy = propulsion_power_w(mean_speed, p.power_coefficient, p.power_exponent,
                                 p.hotel_power) * dt

@@ -46,7 +46,10 @@ def propulsion_power_w(relative_speed, coefficient, exponent, hotel_power_w):
 
 @njit(cache=True)
 def mean_relative_velocity(start, midpoint, end):
-    """Eq. 6: the mean of the through-water velocity at the start, midpoint and end of a move."""
+    """Eq. 6: the mean of the through-water velocity at the start, midpoint and end of a move.
+
+    The one home of Eq. 6: the simulator's step (``study.world.core._move_and_spend``) calls it
+    once per axis."""
     return (start + midpoint + end) / 3.0
 
 

@@ -8,6 +8,12 @@ outside the expression language (``open``, ``exec``, ``eval``, ``compile``, ``ge
 (``load``, ``save``, ``fromfile``, ``tofile``, ``memmap``, ``ctypeslib``, ``lib``, ...), and
 defines ``reward`` with exactly one parameter at top level.
 
+Each forbidden name and attribute is refused in every spelling that reaches it: a forbidden name
+used, defined, taken as a parameter, bound by ``as``, imported (``from numpy import open``) or
+read as an attribute (``np.os``); a forbidden attribute read (``np.ctypeslib``) or imported
+(``from numpy import ctypeslib``, also ``... as c``). ``from ... import *`` is refused: it would
+bring numpy's ``load``, ``save``, ... in as plain names.
+
 These checks are the first of several layers (docs/reward_design.md): code that passes still
 runs only in the sandbox.
 """
@@ -85,12 +91,18 @@ def _check_node(node: ast.AST) -> None:
             raise CheckError(f"{_where(node)}: import from {node.module!r} (only math and "
                              "numpy may be imported)")
         for alias in node.names:
+            if alias.name == "*":
+                raise CheckError(f"{_where(node)}: 'from {node.module} import *' (import the "
+                                 "names you use)")
+            # `from numpy import ctypeslib` reads numpy's attribute: the attributes' list holds.
+            if alias.name in FORBIDDEN_ATTRIBUTES:
+                raise CheckError(f"{_where(node)}: import of the attribute {alias.name!r}")
             _check_identifier(alias.name, node, "import of")
     elif isinstance(node, ast.Attribute):
         if node.attr.startswith("_"):
             raise CheckError(f"{_where(node)}: access to the attribute {node.attr!r} "
                              "(no underscore or dunder attributes)")
-        if node.attr in FORBIDDEN_ATTRIBUTES:
+        if node.attr in FORBIDDEN_ATTRIBUTES or node.attr in FORBIDDEN_NAMES:
             raise CheckError(f"{_where(node)}: use of the attribute {node.attr!r}")
     elif isinstance(node, ast.Name):
         _check_identifier(node.id, node, "use of")

@@ -1,0 +1,292 @@
+"""Mutation testing of the modules whose bugs the suite must catch: ``nox -s mutants``.
+
+mutmut 3 runs once per module of ``MODULES`` below, against the tests listed for it: its stats
+run records which of those tests call each function, and each mutant runs only those. Every
+module gets a work folder of its own, ``mutants/<module>/`` (gitignored): a generated
+``pyproject.toml`` (the project's, with ``[tool.mutmut]`` narrowed to the module and its tests)
+beside links to the project's folders, and mutmut's own ``mutants/`` inside. Then it prints
+each module's kill rate against its target and every mutant not killed, with its change, and
+exits 1 if a module is below its target.
+
+    python tools/mutants.py                          # every module (meant to fit an hour
+                                                     # on 2 cores)
+    python tools/mutants.py study/world/metrics.py   # one module (or several, as named in
+                                                     # the table: study/report/*.py)
+    python tools/mutants.py --resume ...             # keep the work folders: mutmut reruns
+                                                     # only what changed
+    cd mutants/study.world.metrics && mutmut browse  # look at a module's mutants
+
+mutmut mutates the bodies of functions and methods; it leaves alone module-level constants and
+decorated functions (the numba kernels, ``@njit``). docs/design.md ("Mutation testing") lists
+the equivalent mutants among the survivors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field
+from fnmatch import fnmatch
+from pathlib import Path
+
+import tomli_w
+
+ROOT = Path(__file__).resolve().parents[1]
+WORK = ROOT / "mutants"
+# What the tests read, linked into each work folder (mutmut copies what it needs from there:
+# the sources, the tests and [tool.mutmut]'s also_copy).
+LINKED = ("study", "solvers", "rl", "tests", "README.md", "reports", "benchmarks")
+STRICT, LOOSE = 0.95, 0.90
+
+
+@dataclass(frozen=True)
+class Module:
+    """A row of the table: the tests that cover the module (pytest paths or node ids), its
+    kill-rate target and, where only some of its functions are under test, those functions
+    (mutmut's mutant-name globs; empty: all of the module)."""
+
+    tests: tuple[str, ...]
+    target: float
+    functions: tuple[str, ...] = ()
+
+
+SEPARATOR = "\N{LATIN LETTER LATERAL CLICK}"  # mutmut's, in a method's mutant names: xǁClassǁname
+
+
+def methods(module: str, cls: str | None, *names: str) -> tuple[str, ...]:
+    """The mutant-name globs of functions (``cls`` None) or of methods of ``cls``."""
+    prefix = f"{module}.x_" if cls is None else f"{module}.x{SEPARATOR}{cls}{SEPARATOR}"
+    return tuple(f"{prefix}{name}__mutmut_*" for name in names)
+
+
+# module (a path, or a glob of several: mutmut's only_mutate) → its row. Of the learners, their
+# losses are under test (the issue's "the learners' losses"): the update and what it calls.
+MODULES: dict[str, Module] = {
+    "study/world/metrics.py": Module(("tests/world/test_net_profit_by_hand.py",
+                                      "tests/world/test_env_api.py",
+                                      "tests/world/test_tuning.py"), STRICT),
+    "study/world/energy.py": Module(("tests/world/test_mean_current.py",
+                                     "tests/world/test_physics.py"), STRICT),
+    "study/world/seeding.py": Module(("tests/world/test_episode_sets.py",
+                                      "tests/world/test_seed_streams.py",
+                                      "tests/rl/test_seeds_per_agent.py"), STRICT),
+    "study/world/rewards/checks.py": Module(
+        ("tests/world/test_reward_checks_spellings.py",
+         "tests/study/test_reward_design.py::test_static_checks_reject_attacks",
+         "tests/study/test_reward_design.py::test_a_plain_candidate_passes_the_static_checks"),
+        STRICT),
+    "study/stats.py": Module(("tests/study/test_stats.py", "tests/study/test_power.py",
+                              "tests/study/test_report_paired.py",
+                              "tests/study/test_report_improvement.py"), STRICT),
+    "study/report/*.py": Module(("tests/study/test_report_rankings.py",
+                                 "tests/study/test_report_paired.py",
+                                 "tests/study/test_report_improvement.py",
+                                 "tests/study/test_findings.py", "tests/study/test_gap.py"),
+                                LOOSE),
+    "study/report_protocol.py": Module(("tests/study/test_gap.py",
+                                        "tests/study/test_findings.py"), LOOSE),
+    "solvers/assignment.py": Module(("tests/solvers/test_assignment.py",), LOOSE),
+    "rl/maicql.py": Module(
+        ("tests/rl/test_maicql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+        methods("rl.maicql", "MAICQL", "update", "_critic_loss", "_bellman_target",
+                "_conservative_gaps", "_conservative_penalty", "_update_alpha_prime",
+                "_policy_loss", "_temperature_loss", "_update_targets", "_normal", "_uniform",
+                "_sample_repeated")),
+    "rl/iql.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+                        methods("rl.iql", None, "expectile_loss", "advantage_weights")
+                        + methods("rl.iql", "IQL", "update")),
+    "rl/bc.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+                       methods("rl.bc", "BC", "update")),
+    "rl/gail.py": Module(
+        ("tests/rl/test_gail.py::test_discriminator_separates_expert_from_generator_data",
+         "tests/rl/test_gail.py::test_the_gradient_penalty_is_the_input_gradients_distance_"
+         "from_norm_one", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+        methods("rl.gail", "Discriminator", "logits", "agent_reward", "update", "_penalty")),
+}
+
+# mutmut's statuses: these count as killed (the tests did not pass; a "segfault" is also a
+# test run killed by the CPU limit after its timeout signal); "skipped" counts for nothing.
+KILLED = ("killed", "timeout", "segfault", "caught by type check")
+SKIPPED = ("skipped",)
+
+
+@dataclass
+class Result:
+    module: str
+    target: float
+    statuses: dict[str, str] = field(default_factory=dict)  # mutant → mutmut's status
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    returncode: int = 0
+    changes: dict[str, list[str]] = field(default_factory=dict)  # survivor → its diff lines
+
+    @property
+    def counted(self) -> list[str]:
+        return [m for m, s in self.statuses.items() if s not in SKIPPED]
+
+    @property
+    def killed(self) -> int:
+        return sum(self.statuses[m] in KILLED for m in self.counted)
+
+    @property
+    def rate(self) -> float:
+        return self.killed / len(self.counted) if self.counted else float("nan")
+
+    @property
+    def survivors(self) -> list[str]:
+        return sorted(m for m in self.counted if self.statuses[m] not in KILLED)
+
+    @property
+    def passed(self) -> bool:
+        return self.returncode == 0 and bool(self.counted) and self.rate >= self.target
+
+
+def slug(module: str) -> str:
+    return module.removesuffix(".py").removesuffix("/*").replace("/", ".")
+
+
+def missing(module: str) -> list[str]:
+    """What the table names for ``module`` that is not in the project (renamed, moved)."""
+    paths = [module, *(test.split("::")[0] for test in MODULES[module].tests)]
+    return [path for path in paths if not any(ROOT.glob(path))]
+
+
+def work_folder(module: str, tests: tuple[str, ...], resume: bool) -> Path:
+    """``mutants/<module>/``: links to the project and a pyproject.toml whose [tool.mutmut]
+    mutates this module only and selects these tests."""
+    folder = WORK / slug(module)
+    if folder.exists() and not resume:
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in LINKED:
+        link = folder / name
+        if not link.is_symlink():
+            link.symlink_to(os.path.relpath(ROOT / name, folder))
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    settings = project["tool"]["mutmut"]
+    settings["only_mutate"] = [module]
+    settings["pytest_add_cli_args_test_selection"] = list(tests)
+    (folder / "pyproject.toml").write_text(tomli_w.dumps(project), encoding="utf-8")
+    return folder
+
+
+# mutmut forks each mutant's test run from a process that has run the tests already. One thread
+# per BLAS/OpenMP pool keeps that fork safe (GNU OpenMP's pool does not survive a fork: torch
+# would hang in the child, which would count as a kill), and one mutant per core busy enough.
+ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                     "OPENBLAS_NUM_THREADS")}
+
+
+def mutmut(folder: Path, *args: str, log=None) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "mutmut", *args]
+    env = {**os.environ, **ONE_THREAD}
+    if log is None:
+        return subprocess.run(command, cwd=folder, env=env, capture_output=True, text=True,
+                              check=False)
+    return subprocess.run(command, cwd=folder, env=env, stdout=log, stderr=subprocess.STDOUT,
+                          text=True, check=False)
+
+
+RESULT_LINE = re.compile(r"^\s+(\S+): (.+)$")
+
+
+def statuses(folder: Path) -> dict[str, str]:
+    """Every mutant's status, from ``mutmut results --all true``."""
+    listed = mutmut(folder, "results", "--all", "true")
+    found = {}
+    for line in listed.stdout.splitlines():
+        match = RESULT_LINE.match(line)
+        if match and "__mutmut_" in match.group(1):
+            found[match.group(1)] = match.group(2).strip()
+    return found
+
+
+def change(folder: Path, mutant: str) -> list[str]:
+    """The lines a mutant removes and adds (``mutmut show``)."""
+    shown = mutmut(folder, "show", mutant).stdout.splitlines()
+    return [line for line in shown
+            if line[:1] in "-+" and not line.startswith(("---", "+++"))][:6]
+
+
+def run_module(module: str, max_children: int, resume: bool) -> Result:
+    row = MODULES[module]
+    folder = work_folder(module, row.tests, resume)
+    result = Result(module, row.target)
+    which = f"{len(row.functions)} function(s)" if row.functions else "all functions"
+    print(f"== {module} ({which}): mutmut against {len(row.tests)} test selection(s), log in "
+          f"{(folder / 'mutmut.log').relative_to(ROOT)}", flush=True)
+    cpu_before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.monotonic()
+    with open(folder / "mutmut.log", "w", encoding="utf-8") as log:
+        done = mutmut(folder, "run", "--max-children", str(max_children), *row.functions,
+                      log=log)
+    result.wall_s = time.monotonic() - start
+    cpu_after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result.cpu_s = ((cpu_after.ru_utime - cpu_before.ru_utime)
+                    + (cpu_after.ru_stime - cpu_before.ru_stime))
+    result.returncode = done.returncode
+    result.statuses = {m: status for m, status in statuses(folder).items()
+                       if not row.functions or any(fnmatch(m, f) for f in row.functions)}
+    result.changes = {m: change(folder, m) for m in result.survivors}
+    if done.returncode != 0:
+        tail = (folder / "mutmut.log").read_text(encoding="utf-8").splitlines()[-15:]
+        print(f"   mutmut failed (exit {done.returncode}):", *tail, sep="\n   ")
+    print(f"   {result.killed}/{len(result.counted)} killed ({100 * result.rate:.1f}%, target "
+          f"{100 * row.target:.0f}%) in {result.wall_s:.0f} s, {result.cpu_s:.0f} CPU s",
+          flush=True)
+    return result
+
+
+def report(results: list[Result]) -> str:
+    lines = ["", f"{'module':34} {'mutants':>7} {'killed':>6} {'rate':>7} {'target':>6}  "
+             f"{'wall s':>6} {'CPU s':>6}"]
+    for r in results:
+        verdict = "ok" if r.passed else "BELOW" if r.returncode == 0 else "FAILED"
+        lines.append(f"{r.module:34} {len(r.counted):7} {r.killed:6} {100 * r.rate:6.1f}% "
+                     f"{100 * r.target:5.0f}%  {r.wall_s:6.0f} {r.cpu_s:6.0f}  {verdict}")
+    lines.append(f"{'all':34} {sum(len(r.counted) for r in results):7} "
+                 f"{sum(r.killed for r in results):6} {'':7} {'':6}  "
+                 f"{sum(r.wall_s for r in results):6.0f} {sum(r.cpu_s for r in results):6.0f}")
+    for r in results:
+        if r.survivors:
+            lines += ["", f"Not killed in {r.module} ({len(r.survivors)}):"]
+            for mutant in r.survivors:
+                lines.append(f"  {mutant}  [{r.statuses[mutant]}]")
+                lines += [f"      {text}" for text in r.changes.get(mutant, [])]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("modules", nargs="*", help=f"of: {', '.join(MODULES)} (default: all)")
+    parser.add_argument("--max-children", type=int, default=os.cpu_count() or 1,
+                        help="mutants tested at once (default: one per core)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the work folders and mutmut's results in them")
+    args = parser.parse_args(argv)
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        parser.error(f"not in the table of tools/mutants.py: {', '.join(unknown)}")
+    gone = [path for m in args.modules or MODULES for path in missing(m)]
+    if gone:
+        parser.error(f"the table of tools/mutants.py names what is not here: {', '.join(gone)}")
+    results = [run_module(m, args.max_children, args.resume) for m in args.modules or MODULES]
+    text = report(results)
+    print(text)
+    WORK.mkdir(exist_ok=True)
+    summary = [{**asdict(r), "rate": r.rate, "killed": r.killed, "survivors": r.survivors}
+               for r in results]
+    (WORK / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    return 0 if all(r.passed for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
