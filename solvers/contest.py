@@ -39,8 +39,9 @@ def _plan_bound_episodes(config: ScenarioConfig, seed: int,
 
 
 # The bound's LP has one variable per AUV and arc between damaged nodes: HiGHS took ~30 s for
-# 40,000 of them (4 AUVs, 100 damaged nodes) and minutes and gigabytes for the largest world
-# the scenario allows (10 AUVs, 200 damaged nodes). The presets need ~500.
+# 40,000 of them (4 AUVs, 100 damaged nodes) and minutes and gigabytes for 400,000 (10 AUVs,
+# 200 damaged nodes); the largest world a scenario allows (study.world.config.MAX_AUVS AUVs,
+# all of the at most 500 nodes damaged) would need millions. The presets need ~500.
 MAX_BOUND_ARCS = 20_000
 
 

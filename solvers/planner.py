@@ -25,12 +25,12 @@ failures during the episode and the discretisation of arrival, which the model l
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from solvers.highs import solve_with_highs
+from solvers.milp import MILPResult as MILPResult  # re-exported: its old import path
+from solvers.milp import solve_plan_milp
 from solvers.orienteering import RoutingProblem, solve_routing
 from study.world.config import ScenarioConfig
 from study.world.core import NodeRepairCore
@@ -228,147 +228,6 @@ def plan_world(core: NodeRepairCore, world: int = 0,
             best = plan
     assert best is not None
     return best
-
-
-# ------------------------------------------------------------------------------ exact MILP
-
-
-@dataclass(frozen=True)
-class MILPResult:
-    status: str
-    objective: float  # MILP optimum (or incumbent), planning model
-    proven_optimal: bool  # False: time limit hit, ``objective`` is only the incumbent
-    lp_bound: float  # LP relaxation value: an upper bound of the planning model
-    routes: list[list[int]]  # customer indices of the routing problem
-    seconds: float
-
-
-def solve_plan_milp(problem: RoutingProblem, time_limit_s: float = 60.0,
-                    relaxation_only: bool = False) -> MILPResult:
-    """Exact planning MILP and its LP relaxation (cvxpy + HiGHS).
-
-    Variables per route k: x_kab ∈ {0,1} for each arc a→b (start→customer, start→end,
-    customer→customer, customer→end), v_kc ∈ {0,1} visit, τ_kc ≥ 0 arrival time. Constraints:
-    one arc out of the start; in-flow = out-flow = v_kc at each customer; Σ_k v_kc ≤ 1;
-    MTZ τ_kc ≥ τ_ka + t_ac − (T_k + t_ac)(1 − x_kac) (and from the start), τ_kc ≤ T_k v_kc.
-    Valid inequalities: Σ_arcs t_ab x_kab ≤ T_k per route, x_kac + x_kca ≤ (v_ka + v_kc)/2.
-    Objective: Σ score·v − Σ cost·x. Built as sparse matrices so that cvxpy compiles quickly.
-    """
-    import cvxpy as cp
-    import scipy.sparse as sp
-
-    started = time.perf_counter()
-    customers = [int(c) for c in problem.customers]
-    n_c, n_routes = len(customers), problem.n_routes
-    arcs: list[tuple[int, int, int]] = []
-    for k in range(n_routes):
-        s, e = int(problem.start[k]), int(problem.end[k])
-        arcs += [(k, s, e)] + [(k, s, c) for c in customers] + [(k, c, e) for c in customers]
-        arcs += [(k, a, b) for a in customers for b in customers if a != b]
-    arc_index = {arc: i for i, arc in enumerate(arcs)}
-    n_x, n_v = len(arcs), n_routes * n_c
-    n_var = n_x + 2 * n_v  # x, then visits, then arrival times
-
-    def v_col(k: int, c_pos: int) -> int:
-        return n_x + k * n_c + c_pos
-
-    def tau_col(k: int, c_pos: int) -> int:
-        return n_x + n_v + k * n_c + c_pos
-
-    eq_rows, eq_rhs, le_rows, le_rhs = [], [], [], []
-    for k in range(n_routes):
-        s, e = int(problem.start[k]), int(problem.end[k])
-        budget = float(problem.budget[k])
-        eq_rows.append({arc_index[(k, s, b)]: 1.0 for b in [e, *customers]})
-        eq_rhs.append(1.0)
-        for pos, c in enumerate(customers):
-            into = {arc_index[(k, a, c)]: 1.0 for a in [s, *customers] if a != c}
-            out = {arc_index[(k, c, b)]: 1.0 for b in [e, *customers] if b != c}
-            eq_rows += [{**into, v_col(k, pos): -1.0}, {**out, v_col(k, pos): -1.0}]
-            eq_rhs += [0.0, 0.0]
-            # τ_kc ≥ t_sc − M(1 − x_ksc)  ⇔  −τ_kc + M x_ksc ≤ M − t_sc
-            t_sc = float(problem.travel[s, c])
-            big = budget + t_sc
-            le_rows.append({tau_col(k, pos): -1.0, arc_index[(k, s, c)]: big})
-            le_rhs.append(big - t_sc)
-            for pos_a, a in enumerate(customers):
-                if a == c:
-                    continue
-                t_ac = float(problem.travel[a, c])
-                big = budget + t_ac
-                le_rows.append({tau_col(k, pos_a): 1.0, tau_col(k, pos): -1.0,
-                                arc_index[(k, a, c)]: big})
-                le_rhs.append(big - t_ac)
-            le_rows.append({tau_col(k, pos): 1.0, v_col(k, pos): -budget})  # τ ≤ T v
-            le_rhs.append(0.0)
-            # The end is reached within the budget: τ_kc + t_ce ≤ T + M(1 − x_kce).
-            t_ce = float(problem.travel[c, e])
-            le_rows.append({tau_col(k, pos): 1.0, arc_index[(k, c, e)]: t_ce})
-            le_rhs.append(budget)
-    for pos in range(n_c):  # each customer at most once
-        le_rows.append({v_col(k, pos): 1.0 for k in range(n_routes)})
-        le_rhs.append(1.0)
-    # Valid inequalities that the MTZ rows imply only weakly, for a much tighter relaxation:
-    # each route's total travel within its budget (a knapsack over its arcs), and no 2-cycles.
-    for k in range(n_routes):
-        le_rows.append({i: float(problem.travel[a, b]) for i, (kk, a, b) in enumerate(arcs)
-                        if kk == k and problem.travel[a, b] > 0})
-        le_rhs.append(float(problem.budget[k]))
-        for pos_a, a in enumerate(customers):
-            for pos_c in range(pos_a + 1, n_c):
-                c = customers[pos_c]
-                le_rows.append({arc_index[(k, a, c)]: 1.0, arc_index[(k, c, a)]: 1.0,
-                                v_col(k, pos_a): -0.5, v_col(k, pos_c): -0.5})
-                le_rhs.append(0.0)
-
-    def matrix(rows: list[dict[int, float]]) -> sp.csr_matrix:
-        data, r_idx, c_idx = [], [], []
-        for r, row in enumerate(rows):
-            for c, value in row.items():
-                r_idx.append(r)
-                c_idx.append(c)
-                data.append(value)
-        return sp.csr_matrix((data, (r_idx, c_idx)), shape=(len(rows), n_var))
-
-    a_eq, a_le = matrix(eq_rows), matrix(le_rows)
-    objective = np.zeros(n_var)
-    for i, (_, a, b) in enumerate(arcs):
-        objective[i] = -float(problem.cost[a, b])
-    for k in range(n_routes):
-        for pos, c in enumerate(customers):
-            objective[v_col(k, pos)] = float(problem.score[c])
-    upper = np.concatenate([np.ones(n_x + n_v), np.repeat(problem.budget, n_c)])
-    results = {}
-    for relaxed in (True,) if relaxation_only else (True, False):
-        z = cp.Variable(n_var)
-        constraints = [a_eq @ z == np.array(eq_rhs), a_le @ z <= np.array(le_rhs), z >= 0,
-                       z <= upper]
-        if not relaxed:
-            integer = cp.Variable(n_x + n_v, boolean=True)
-            constraints.append(z[: n_x + n_v] == integer)
-        model = cp.Problem(cp.Maximize(objective @ z), constraints)
-        options = {} if relaxed else {"time_limit": float(time_limit_s)}
-        try:
-            solve_with_highs(model, **options)
-        except cp.error.SolverError as err:
-            results[relaxed] = ("error: " + str(err), math.nan, math.nan, [])
-            continue
-        value = float(model.value) if model.value is not None else math.nan
-        routes: list[list[int]] = []
-        if not relaxed and z.value is not None:
-            used = np.asarray(z.value)[:n_x] > 0.5
-            nxt = {(k, a): b for (k, a, b), on in zip(arcs, used, strict=True) if on}
-            for k in range(n_routes):
-                route, here = [], int(problem.start[k])
-                while (k, here) in nxt and nxt[(k, here)] != int(problem.end[k]):
-                    here = nxt[(k, here)]
-                    route.append(here)
-                routes.append(route)
-        results[relaxed] = (str(model.status), value, value, routes)
-    lp = results[True]
-    milp = results.get(False, ("not solved", math.nan, math.nan, []))
-    return MILPResult(milp[0], milp[1], milp[0] == "optimal", lp[1], milp[3],
-                      time.perf_counter() - started)
 
 
 def plan_bounds_by_speed(core: NodeRepairCore, world: int = 0,

@@ -8,7 +8,3 @@
 
 ``nox -s lint`` checks this direction (import-linter contracts in pyproject.toml).
 """
-
-from study._moved import install_moved_module_aliases
-
-install_moved_module_aliases()

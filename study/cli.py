@@ -244,7 +244,7 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; the exit status (2: bad input, 1: the work failed, 130: Ctrl-C)."""
-    warnings.showwarning = _one_line_warning  # e.g. an old spelling in a study TOML
+    warnings.showwarning = _one_line_warning  # a warning on one line, like an error
     args = build_parser().parse_args(argv)
     try:
         with interruptible():

@@ -74,19 +74,23 @@ def loaded_libraries() -> list[dict[str, Any]]:
     return sorted(libraries, key=lambda lib: [str(lib[k]) for k in LIBRARY_KERNEL_FIELDS])
 
 
-def _kernel_choice(machine: dict[str, Any]) -> list[list[Any]]:
-    return sorted([[lib.get(k) for k in LIBRARY_KERNEL_FIELDS]
-                   for lib in machine[LIBRARIES_KEY]], key=str)
+def _kernel_choice(machine: dict[str, Any]) -> dict[tuple[Any, ...], tuple[Any, ...]]:
+    """Each loaded library (API, implementation, file) → what it chose (version, kernels)."""
+    return {tuple(lib.get(k) for k in LIBRARY_KERNEL_FIELDS[:3]):
+            tuple(lib.get(k) for k in LIBRARY_KERNEL_FIELDS[3:])
+            for lib in machine[LIBRARIES_KEY]}
 
 
 def same_kernels(earlier: dict[str, Any], here: dict[str, Any]) -> bool:
     """Whether two machine records agree on what decides the float kernels: ``MACHINE_KEYS``,
-    and the loaded libraries' kernels where both records list them (a record from before they
-    were listed is not another machine for lacking them)."""
+    and the kernels of every library that both records list (a record from before they were
+    listed is not another machine for lacking them, nor is a process that had loaded one more
+    library, an OpenMP runtime say, by the time it wrote its record)."""
     if any(earlier.get(k) != here.get(k) for k in MACHINE_KEYS):
         return False
     if LIBRARIES_KEY in earlier and LIBRARIES_KEY in here:
-        return _kernel_choice(earlier) == _kernel_choice(here)
+        before, now = _kernel_choice(earlier), _kernel_choice(here)
+        return all(before[lib] == now[lib] for lib in before.keys() & now.keys())
     return True
 
 

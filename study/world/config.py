@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
@@ -149,15 +148,6 @@ class EnergyConfig(StrictModel):
         "physical",
         description="physical: P = ½ρC_dS‖v‖³/η; paper_literal: Eqs. 5/7 as printed, ∝ ‖v‖⁴",
     )
-
-    @field_validator("drag_law", mode="before")
-    @classmethod
-    def _renamed_drag_law(cls, value: Any) -> Any:
-        if value == "seed_literal":  # its name from before "seed" meant only random seeds
-            warnings.warn("energy.drag_law 'seed_literal' is now called 'paper_literal'; "
-                          "'seed_literal' will stop working", FutureWarning, stacklevel=2)
-            return "paper_literal"
-        return value
 
 
 class VortexConfig(StrictModel):
@@ -337,7 +327,8 @@ def field_range(metadata: list[Any]) -> tuple[Any, bool, Any, bool]:
 
 
 def _constraint_text(model: type[BaseModel], loc: tuple[str | int, ...]) -> str:
-    """Describe the allowed range of the field at ``loc``, e.g. ``1 <= n_auvs <= 10``."""
+    """Describe the allowed range of the field at ``loc``, e.g. ``1 <= n_auvs <= 16``
+    (``MAX_AUVS``)."""
     current: Any = model
     field = None
     for part in loc:

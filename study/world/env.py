@@ -7,7 +7,7 @@ Multi-Agent Offline Reinforcement Learning". This class is a thin view over the 
 
 | Property          | Value                                                                      |
 |-------------------|----------------------------------------------------------------------------|
-| Agents            | ``auv_0`` … ``auv_{N-1}`` (N = ``n_auvs``, 1-10; default 2)                |
+| Agents            | ``auv_0`` … ``auv_{N-1}`` (N = ``n_auvs``, 1-16 = ``MAX_AUVS``; default 2) |
 | Action space      | ``Box(-1, 1, (2,), float32)``, a commanded *ground* velocity; by default   |
 |                   | (``auv.action_mode="polar"``) speed ``(a0+1)/2·(v_max−v_min)+v_min``,      |
 |                   | heading ``a1·π``; ``"cartesian"``: ``(a0, a1)·v_max``, norm ≤ v_max        |

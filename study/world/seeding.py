@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from study.world.config import MAX_AUVS
+
 # ------------------------------------------------------------------ episodes of the world
 #
 # Three disjoint sets of episodes (the evaluation protocol, docs/design.md):
@@ -86,18 +88,27 @@ def probe_episode_seeds(seed: int, episodes: int) -> tuple[list[int], list[int]]
 
 # ------------------------------------------------------------------ learners' networks
 
-AGENT_STRIDE = 1000  # AUV j of a run with seed s: s * 1000 + j (at most 10 AUVs)
-DISCRIMINATOR_OFFSET = 500  # GAIL's discriminator of AUV j: s * 1000 + 500 + j
+# AUV j of a run with seed s: s * 1000 + j; GAIL's discriminator of AUV j: s * 1000 + 500 + j.
+# Apart while j < 500, far above the largest fleet (MAX_AUVS; an index beyond it is refused).
+AGENT_STRIDE = 1000
+DISCRIMINATOR_OFFSET = 500
+
+
+def _check_agent(agent: int) -> int:
+    if not 0 <= agent < MAX_AUVS:
+        raise ValueError(f"AUV index {agent}: a world has at most MAX_AUVS = {MAX_AUVS} AUVs "
+                         f"(0 to {MAX_AUVS - 1})")
+    return agent
 
 
 def agent_seed(seed: int, agent: int) -> int:
     """The seed of AUV ``agent``'s networks (SB3's SAC, the offline learners)."""
-    return seed * AGENT_STRIDE + agent
+    return seed * AGENT_STRIDE + _check_agent(agent)
 
 
 def discriminator_seed(seed: int, agent: int) -> int:
     """The seed of GAIL's discriminator of AUV ``agent``."""
-    return seed * AGENT_STRIDE + DISCRIMINATOR_OFFSET + agent
+    return seed * AGENT_STRIDE + DISCRIMINATOR_OFFSET + _check_agent(agent)
 
 
 def offline_batch_seed(seed: int) -> int:

@@ -110,10 +110,15 @@ def test_records_differ_in_the_kernels_not_in_the_thread_count_or_the_order():
         lib["num_threads"] = 16
     reordered = dict(here, **{LIBRARIES_KEY: here[LIBRARIES_KEY][::-1]})
     assert same_kernels(here, more_threads) and same_kernels(here, reordered)
+    # A process that had loaded one more library when it wrote its record (what a long test
+    # session or a trainer imported before) is the same machine; the libraries both list agree.
     scipy_loaded_too = copy.deepcopy(here)
     scipy_loaded_too[LIBRARIES_KEY].append(dict(here[LIBRARIES_KEY][0], version="0.3.30",
                                                 library="libscipy_openblas-6cdc3b4a.so"))
-    assert not same_kernels(here, scipy_loaded_too)
+    assert same_kernels(here, scipy_loaded_too)
+    skylake_too = copy.deepcopy(scipy_loaded_too)
+    skylake_too[LIBRARIES_KEY][0]["architecture"] = "SkylakeX"
+    assert not same_kernels(here, skylake_too)
 
 
 def test_an_old_record_reads_as_before():

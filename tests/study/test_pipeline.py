@@ -633,7 +633,7 @@ def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
 def test_report_names_the_training_reward_and_the_warm_start():
     from study.report import _training_reward_note
 
-    default = _training_reward_note({"reward": "seed", "stages": {}})
+    default = _training_reward_note({"reward": "paper", "stages": {}})
     assert "the paper's reward (Eqs. 15-19)" in default and "designed" not in default
     assert default.count("uniform random actions") == 2
     designed = _training_reward_note({"reward": "net-profit-steps",
@@ -642,15 +642,15 @@ def test_report_names_the_training_reward_and_the_warm_start():
     assert "MAISAC's the scripted greedy controller with noise" in designed
     assert "GAIL's uniform random actions" in designed
     assert "(which MAICQL, BC and IQL learn from)" in designed
-    ladder = _training_reward_note({"reward": "seed", "methods": ["MAICQL", "IQL", "MAISAC"]})
+    ladder = _training_reward_note({"reward": "paper", "methods": ["MAICQL", "IQL", "MAISAC"]})
     assert "(which MAICQL and IQL learn from)" in ladder and "GAIL" not in ladder
     assert "mixture" not in default  # the default dataset: nothing to say
     assert "gradient penalty" not in default
     penalised = _training_reward_note(
-        {"reward": "seed", "stages": {"gail": {"discriminator": {"gradient_penalty": 10.0}}}})
+        {"reward": "paper", "stages": {"gail": {"discriminator": {"gradient_penalty": 10.0}}}})
     assert "learn from their discriminators (each with a gradient penalty, λ = 10" in penalised
     deterministic = _training_reward_note(
-        {"reward": "seed", "stages": {"dataset": {"mixture": "expert-deterministic"}}})
+        {"reward": "paper", "stages": {"dataset": {"mixture": "expert-deterministic"}}})
     assert "The dataset is the `expert-deterministic` mixture: the trained expert's " \
         "deterministic actions" in deterministic
 

@@ -204,8 +204,9 @@ def test_net_profit_steps_pays_nothing_for_a_drop_from_a_new_failure():
 def test_registry_names_loads_and_refuses():
     assert "paper" in designed_reward_names()
     assert get_designed_reward() is get_designed_reward("paper")
-    with pytest.raises(KeyError, match="unknown designed reward 'nope'"):
-        get_designed_reward("nope")
+    for name in ("nope", "seed", "seed-light-energy"):  # the last two: names before 0.2.0
+        with pytest.raises(KeyError, match=f"unknown designed reward '{name}'"):
+            get_designed_reward(name)
 
 
 def test_designed_reward_file_round_trip_and_tamper_check(tmp_path):

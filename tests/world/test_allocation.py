@@ -12,6 +12,7 @@ from study.world.allocation import (
     get_allocator,
     greedy_allocation,
 )
+from study.world.config import MAX_AUVS
 
 
 def brute_force_best(priority: np.ndarray, feasible: np.ndarray) -> tuple[int, float]:
@@ -63,7 +64,7 @@ def test_exact_matches_enumeration_and_greedy_is_valid(n_auvs, n_nodes):
 
 def test_greedy_takes_as_many_pairs_as_possible_when_every_pair_is_feasible():
     rng = np.random.default_rng(1)
-    for n_auvs, n_nodes in [(2, 30), (5, 3), (10, 500)]:
+    for n_auvs, n_nodes in [(2, 30), (5, 3), (10, 500), (MAX_AUVS, 500)]:
         priority = rng.normal(size=(8, n_auvs, n_nodes))
         targets = greedy_allocation(priority, np.ones_like(priority, dtype=bool))
         assert ((targets != NO_TARGET).sum(axis=1) == min(n_auvs, n_nodes)).all()

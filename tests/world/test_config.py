@@ -3,6 +3,7 @@ import tomllib
 import pytest
 
 from study.world.config import (
+    MAX_AUVS,
     ConfigError,
     ScenarioConfig,
     load_scenario,
@@ -69,6 +70,8 @@ def test_config_object_passes_through_with_overrides():
          "allocator = 'magic': not a registered allocator (known: cpsat, cvxpy-lp, cvxpy-milp, "
              "exact, greedy, ortools)"),
         ({"energy__drag_law": "cubic"}, "energy.drag_law = 'cubic'"),
+        ({"energy__drag_law": "seed_literal"},  # paper_literal's name before 0.2.0
+         "energy.drag_law = 'seed_literal': Input should be 'physical' or 'paper_literal'"),
         ({"n_auvs": "two"}, "n_auvs = 'two': Input should be a valid integer"),
         ({"auv__speed_min_mps": 3.0}, "speed_min_mps must be <= auv.speed_max_mps"),
         ({"nodes__severity_min": 0.9}, "severity_min must be <= nodes.severity_max"),
@@ -85,6 +88,18 @@ def test_bad_values_name_the_field_in_one_line(overrides, expected):
     assert "\n" not in message
     assert message.startswith("calm: ")
     assert expected in message
+
+
+def test_the_largest_fleet_loads_and_one_more_auv_is_refused_in_one_line():
+    from study.world.env import parallel_env
+
+    assert load_scenario("calm", n_auvs=MAX_AUVS).n_auvs == MAX_AUVS == 16
+    expected = (f"calm: n_auvs = {MAX_AUVS + 1}: Input should be less than or equal to "
+                f"{MAX_AUVS} (allowed range 1 <= n_auvs <= {MAX_AUVS})")
+    for make in (load_scenario, parallel_env):
+        with pytest.raises(ConfigError) as info:
+            make("calm", n_auvs=MAX_AUVS + 1)
+        assert str(info.value) == expected
 
 
 def test_bad_files(tmp_path):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
+from study.world.config import MAX_AUVS
 from study.world.env import parallel_env
 from study.world.metrics import METRIC_NAMES
 
@@ -25,7 +26,7 @@ def test_parallel_seed(preset):
         parallel_seed_test(lambda: parallel_env(preset), num_cycles=300)
 
 
-@pytest.mark.parametrize("n_auvs", [1, 3, 10])
+@pytest.mark.parametrize("n_auvs", [1, 3, 10, MAX_AUVS])
 def test_api_for_other_team_sizes(n_auvs):
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -6,6 +6,7 @@ import re
 import pytest
 
 from study.world import env, gym_env
+from study.world.config import MAX_AUVS, ScenarioConfig
 from study.world.core import OBSERVATION_SLOTS, ObservationLayout
 
 
@@ -48,3 +49,8 @@ def test_the_environment_card_table_is_the_layout():
 def test_the_cards_give_the_observation_size_of_the_layout(module):
     sizes = re.findall(r"\((\d+) \+ 2\(N−1\),\)", module.__doc__)
     assert sizes and {int(size) for size in sizes} == {ObservationLayout.others_start}
+
+
+def test_the_card_gives_the_largest_fleet_of_the_config():
+    assert f"(N = ``n_auvs``, 1-{MAX_AUVS} = ``MAX_AUVS``; default 2)" in env.__doc__
+    assert ScenarioConfig().n_auvs == 2

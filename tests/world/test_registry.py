@@ -1,11 +1,9 @@
-"""The registry: contestants register themselves through entry points; old paths still import."""
+"""The registry: contestants register themselves through entry points."""
 
 from __future__ import annotations
 
-import importlib
 import subprocess
 import sys
-import warnings
 from importlib.metadata import entry_points
 
 import pytest
@@ -53,19 +51,3 @@ def test_unknown_names_list_what_is_registered():
     with pytest.raises(KeyError, match=r"unknown allocator 'nope' \(known: cpsat, "):
         get_allocator("nope")
 
-
-@pytest.mark.parametrize(("old", "new"), [("study.core", "study.world.core"),
-                                          ("study.config", "study.world.config"),
-                                          ("study.registry", "study.world.registry"),
-                                          ("study.stages", "rl.contest"),
-                                          ("study.reward_design.designed",
-                                           "study.world.rewards.designed")])
-def test_a_moved_module_imports_from_its_old_path_with_a_warning(old, new):
-    sys.modules.pop(old, None)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        module = importlib.import_module(old)
-    assert module is importlib.import_module(new)
-    assert [str(w.message) for w in caught if w.category is DeprecationWarning] == [
-        f"{old} has moved to {new}; import that instead"]
-    sys.modules.pop(old, None)

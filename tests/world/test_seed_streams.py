@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from study.world import seeding
+from study.world.config import MAX_AUVS
 
 TAGS = {
     seeding.training_episode_stream: 0x5EED,
@@ -66,3 +67,34 @@ def test_in_set_and_episode_set_of_by_hand():
         "train", "validation", "test", "train", "test"]
     assert seeding.probe_episode_seeds(1, 2) == (seeding.episode_seeds(1, 4, "validation")[:2],
                                                  seeding.episode_seeds(1, 4, "validation")[2:])
+
+
+# The largest run seed of an expert (rl.config.MAX_EXPERT_SEED): SB3 seeds NumPy's global
+# generator with its AUVs' seeds, and that takes seeds below 2^32.
+LARGEST_EXPERT_SEED = (2**32 - MAX_AUVS) // seeding.AGENT_STRIDE
+
+
+@pytest.mark.parametrize("seed", [0, 1, 12, LARGEST_EXPERT_SEED])
+def test_the_seeds_of_the_largest_fleet_are_apart_and_in_their_runs_range(seed):
+    agents = [seeding.agent_seed(seed, j) for j in range(MAX_AUVS)]
+    discriminators = [seeding.discriminator_seed(seed, j) for j in range(MAX_AUVS)]
+    start = seed * seeding.AGENT_STRIDE
+    assert agents == list(range(start, start + MAX_AUVS))
+    assert discriminators == list(range(start + 500, start + 500 + MAX_AUVS))
+    assert max(discriminators) < start + seeding.AGENT_STRIDE  # not the next run's
+    assert max(agents) < 2**32
+
+
+def test_no_two_seeds_of_runs_of_the_largest_fleet_collide():
+    seeds = [f(s, j) for f in (seeding.agent_seed, seeding.discriminator_seed)
+             for s in range(5) for j in range(MAX_AUVS)]
+    assert len(set(seeds)) == len(seeds) == 2 * 5 * MAX_AUVS
+
+
+@pytest.mark.parametrize("agent", [MAX_AUVS, -1])
+def test_an_auv_index_beyond_the_largest_fleet_has_no_seed(agent):
+    expected = (rf"^AUV index {agent}: a world has at most MAX_AUVS = {MAX_AUVS} AUVs "
+                rf"\(0 to {MAX_AUVS - 1}\)$")
+    for seed_of in (seeding.agent_seed, seeding.discriminator_seed):
+        with pytest.raises(ValueError, match=expected):
+            seed_of(3, agent)

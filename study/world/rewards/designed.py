@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,9 +30,6 @@ from study.world.config import NodeConfig, ProfitConfig, RewardConfig, ScenarioC
 
 DEFAULT_DESIGNED_REWARD = "paper"
 DESIGNED_REWARD_FILE = "designed_reward.json"
-
-# Names from before "seed" meant only random seeds: still accepted, with a warning.
-RENAMED_REWARDS = {"seed": "paper", "seed-light-energy": "paper-light-energy"}
 
 _REWARD = RewardConfig()
 _PROFIT = ProfitConfig()
@@ -119,20 +115,9 @@ def designed_reward_names() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
-def current_reward_name(name: str) -> str:
-    """``name``, or its new spelling with a ``FutureWarning`` if it is an old one."""
-    new = RENAMED_REWARDS.get(name)
-    if new is None:
-        return name
-    warnings.warn(f"reward '{name}' is now called '{new}'; '{name}' will stop working",
-                  FutureWarning, stacklevel=3)
-    return new
-
-
 def get_designed_reward(name: str = DEFAULT_DESIGNED_REWARD) -> DesignedReward:
     """The registered designed reward ``name``, or the one a design-loop folder or its
     ``designed_reward.json`` holds (registered on the way). KeyError names the choices."""
-    name = current_reward_name(name)
     if name in _REGISTRY:
         return _REGISTRY[name]
     path = Path(name)
@@ -347,11 +332,3 @@ for _cruise in FAST_CRUISE_SPEEDS_MPS:
 # deadline asks, priced at Eq. 10's own ω, rather than missed.
 _register_speed_price(40, CRUISE_SPEED_MPS, f"{NET_PROFIT_STEPS_REWARD}-speed40-deadline",
                       deadline=True)
-
-
-def __getattr__(name: str) -> str:
-    if name == "SEED_REWARD_SOURCE":  # the name before "seed" meant only random seeds
-        warnings.warn("SEED_REWARD_SOURCE is now PAPER_REWARD_SOURCE", DeprecationWarning,
-                      stacklevel=2)
-        return PAPER_REWARD_SOURCE
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

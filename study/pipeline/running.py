@@ -1,0 +1,150 @@
+"""Running one job in its folder, and checking a finished job's outputs before they are read.
+
+``run_job`` writes ``job.json`` (what determines the result) first and ``done.json`` (its wall
+time and the SHA-256 of every file the job wrote) last; ``changed_output`` checks those
+checksums, and a study clears and reruns a finished job whose outputs changed
+(``verify_finished``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shutil
+import time
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+from study.pipeline.jobs import DONE_FILE, PROGRESS_FILE, EvaluationContext, Job
+from study.world.config import ConfigError
+from study.world.io import csv_text, file_sha256, folder_checksums, write_text_atomic
+from study.world.metrics import METRIC_NAMES
+from study.world.progress import read_progress, reporting_to
+from study.world.registry import get_method, get_stage
+
+EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
+OUTPUTS_KEY = "outputs"  # done.json: {relative path: SHA-256} of every file the job wrote
+
+
+def evaluate_method(context: EvaluationContext) -> None:
+    """Evaluate one method on one scenario and seed; trace and record the first episodes."""
+    from study.world.evaluate import TIMING_FILE, TimedPolicy, evaluate
+    from study.world.seeding import episode_seeds
+
+    spec = get_method(context.method)
+    seeds = episode_seeds(context.seed, context.episodes, context.episode_set)
+    if spec.run_episodes is not None:
+        episodes = spec.run_episodes(context.scenario, context.seed, seeds)
+    else:
+        timed = TimedPolicy(spec.policy(context.scenario, context.seed, context.inputs))
+        episodes = evaluate(context.scenario, timed, seeds)
+        # Machine-dependent, so apart from the episodes: the report's costs file reads it.
+        write_text_atomic(context.out_dir / TIMING_FILE, json.dumps(
+            {"decision_s": timed.seconds, "world_steps": timed.world_steps}))
+    rows = [{"episode": i, "episode_seed": s, **e} for i, (s, e) in enumerate(
+        zip(seeds, episodes, strict=True))]
+    write_text_atomic(context.out_dir / "episodes.csv", csv_text(rows, EPISODE_COLUMNS))
+    if spec.run_episodes is None:
+        for index in range(context.recorded):
+            _record(context, spec, seeds[index], index)
+
+
+def _record(context: EvaluationContext, spec, episode_seed: int, index: int) -> None:
+    """One episode again with a fresh policy, traced step by step, saved for the figures and
+    logged to a Rerun recording."""
+    from study.recording import write_recording
+    from study.world.trace import save_trace, trace_episode
+
+    policy = spec.policy(context.scenario, context.seed, context.inputs)
+    trace = trace_episode(context.scenario, policy, episode_seed)
+    save_trace(trace, context.out_dir / f"trace{index}.npz")
+    write_recording(trace, context.scenario, context.out_dir / f"episode{index}.rrd",
+                    method=context.method, scenario=context.scenario.name)
+
+
+def run_job(job: Job) -> float:
+    """Run one job in its folder (unless finished) and mark it done; returns its wall time.
+
+    torch runs single-threaded in every job, whatever the executor, so that results do not
+    depend on how jobs are spread over cores (float reductions differ between thread counts).
+    """
+    if job.done:
+        return 0.0
+    import torch
+
+    torch.set_num_threads(1)
+    job.out_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(job.out_dir / "job.json", json.dumps(job.spec, indent=2, default=str))
+    start = time.perf_counter()
+    try:
+        with reporting_to(job.out_dir / PROGRESS_FILE):  # its steps, for the progress line
+            if isinstance(job.context, EvaluationContext):
+                evaluate_method(job.context)
+            else:
+                get_stage(job.stage).run(job.context)
+    except KeyboardInterrupt:
+        raise  # stopped, not failed (Ctrl-C): no error.txt, the job stays unfinished
+    except BaseException:
+        # On a full disk the report may not fit either: the failure itself still counts.
+        with contextlib.suppress(OSError):
+            write_text_atomic(job.out_dir / "error.txt", traceback.format_exc())
+        raise
+    wall = time.perf_counter() - start
+    (job.out_dir / "error.txt").unlink(missing_ok=True)
+    write_text_atomic(job.out_dir / DONE_FILE, json.dumps({
+        "wall_s": wall, "label": job.label, "finished": time.time(),
+        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE, PROGRESS_FILE))},
+        indent=1))
+    return wall
+
+
+def job_progress(job: Job) -> tuple[int, int] | None:
+    """(steps done, steps) the running ``job`` last reported, or None."""
+    return read_progress(job.out_dir / PROGRESS_FILE)
+
+
+def changed_output(folder: Path) -> str | None:
+    """Why a finished job's outputs can no longer be trusted (a file named in its done.json
+    missing, or different), or None when they all match. A done.json from before checksums
+    were recorded gets them now (adopted: from then on they are checked)."""
+    done_path = Path(folder) / DONE_FILE
+    try:
+        done = json.loads(done_path.read_text(encoding="utf-8"))
+        recorded = done.get(OUTPUTS_KEY) if isinstance(done, dict) else None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return f"{DONE_FILE} is unreadable"
+    if recorded is None:
+        done = done if isinstance(done, dict) else {}
+        done[OUTPUTS_KEY] = folder_checksums(folder, exclude=(DONE_FILE,))
+        write_text_atomic(done_path, json.dumps(done, indent=1))
+        return None
+    if not isinstance(recorded, dict):
+        return f"{DONE_FILE} records no checksums"
+    for name, digest in recorded.items():
+        path = Path(folder) / name
+        if not path.is_file():
+            return f"{name} is missing"
+        if file_sha256(path) != digest:
+            return f"{name} has changed"
+    return None
+
+
+def verify_finished(jobs: Sequence[Job]) -> list[str]:
+    """Check every finished job's outputs; a job whose outputs changed is cleared so that it
+    runs again. Returns one line per such job, for the user."""
+    notes = []
+    for job in jobs:
+        if not job.done:
+            continue
+        try:
+            reason = changed_output(job.out_dir)
+            if reason is not None:
+                shutil.rmtree(job.out_dir)
+                notes.append(f"note: {job.label}: {reason} since it finished; running it again")
+        except OSError as err:  # a read-only folder: the study cannot redo the job
+            raise ConfigError(f"{job.label}: its outputs in {job.out_dir} changed since it "
+                              f"finished, and they cannot be cleared to run it again "
+                              f"({err.strerror or err}); make the folder writable or remove "
+                              "it") from None
+    return notes
