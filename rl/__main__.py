@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 from pydantic import Field
 
+from rl.checkpoints import CHECKPOINTS
 from rl.cli_options import add_options, given
 from rl.config import MAX_SEED, ExpertConfig, Integer, Number, SACConfig, read_json_object
 from rl.device import Device, device_field, resolve_device
@@ -118,7 +119,7 @@ def _run_kind(folder: Path) -> str | None:
         return "train-gail"
     if any((folder / name).exists() for name in ("checkpoint.pt", "learner.pt", "metrics.json")):
         return "train-offline"
-    if (folder / "checkpoints").is_dir() or (folder / "expert").is_dir():
+    if CHECKPOINTS.folder(folder).is_dir() or (folder / "expert").is_dir():
         return "train-expert"
     if (folder / "expert.zip").exists():
         return "gym-expert"
@@ -201,10 +202,6 @@ def _check_whole(path: Path) -> None:
         raise ConfigError(f"{path}: truncated or corrupted ({_first_line(err)})") from None
 
 
-TRAINER_STATE_KEYS = ("steps_done", "episodes_done", "curve", "seed_stream", "warmup_actions",
-                      "numpy_global", "python_random")
-
-
 def _check_steps(steps: int | None, done: int, where: Path) -> None:
     """``--steps`` of a resumed run: not below the steps it has done (its config.json would
     then say fewer steps than its checkpoint and its expert hold)."""
@@ -213,7 +210,36 @@ def _check_steps(steps: int | None, done: int, where: Path) -> None:
                           f"already; give --steps {done} or more (or leave it out)")
 
 
-def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = (),
+def _pointed_checkpoint(out: Path) -> Path | None:
+    """The checkpoint folder ``checkpoints/latest`` names, None without the pointer;
+    ``ConfigError`` if it names no checkpoint folder."""
+    pointer = CHECKPOINTS.pointer(out)
+    if not pointer.exists():
+        return None
+    try:
+        name = pointer.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError):
+        name = ""
+    folder = CHECKPOINTS.folder(out) / name
+    if not CHECKPOINTS.is_step_name(name) or not folder.is_dir():
+        raise ConfigError(f"{pointer}: names {name!r}, which is not a checkpoint folder")
+    return folder
+
+
+def _checked_steps_done(folder: Path) -> int:
+    """The steps a checkpoint's trainer.json says were done, its keys checked."""
+    path = folder / CHECKPOINTS.trainer_state
+    state = read_json_object(path, "a MAISAC checkpoint's trainer state")
+    missing = [key for key in CHECKPOINTS.trainer_keys if key not in state]
+    if missing:
+        raise ConfigError(f"{path}: no '{missing[0]}' (not a MAISAC checkpoint's trainer state)")
+    done = state["steps_done"]
+    if not isinstance(done, int) or isinstance(done, bool) or done < 0:
+        raise ConfigError(f"{path}: steps_done must be an integer >= 0, got {done!r}")
+    return done
+
+
+def _check_checkpoint(out: Path, config: ExpertConfig, gail: bool = False,
                       steps: int | None = None) -> None:
     """The checkpoint ``MAISACTrainer.resume`` would load, checked before it is built (its
     constructor starts the TensorBoard logs): every file there, whole, and of this run's size.
@@ -223,36 +249,19 @@ def _check_checkpoint(out: Path, config: ExpertConfig, extra: tuple[str, ...] = 
     from study.world.config import load_scenario
     from study.world.core import NodeRepairCore
 
-    pointer = out / "checkpoints" / "latest"
-    if not pointer.exists():
+    folder = _pointed_checkpoint(out)
+    if folder is None:
         return
-    try:
-        name = pointer.read_text(encoding="utf-8").strip()
-    except (OSError, UnicodeDecodeError):
-        name = ""
-    folder = out / "checkpoints" / name
-    if not re.fullmatch(r"step_\d{10}", name) or not folder.is_dir():
-        raise ConfigError(f"{pointer}: names {name!r}, which is not a checkpoint folder")
     scenario = load_scenario(config.scenario, **config.overrides)
-    files = [f"{stem}{j}{suffix}" for j in range(scenario.n_auvs)
-             for stem, suffix in (("agent", ".zip"), ("agent", "_buffer.pkl"))]
-    for file in (*files, "worlds.npz", "torch_rng.pt", *extra):
+    for file in CHECKPOINTS.resumable_files(scenario.n_auvs, gail):
         _check_whole(folder / file)
-    state = read_json_object(folder / "trainer.json", "a MAISAC checkpoint's trainer state")
-    missing = [key for key in TRAINER_STATE_KEYS if key not in state]
-    if missing:
-        raise ConfigError(f"{folder / 'trainer.json'}: no '{missing[0]}' (not a MAISAC "
-                          "checkpoint's trainer state)")
-    done = state["steps_done"]
-    if not isinstance(done, int) or isinstance(done, bool) or done < 0:
-        raise ConfigError(f"{folder / 'trainer.json'}: steps_done must be an integer >= 0, "
-                          f"got {done!r}")
-    _check_steps(steps, done, out)
+    _check_steps(steps, _checked_steps_done(folder), out)
     expected = (config.n_worlds, scenario.n_auvs, NodeRepairCore(scenario, 1).layout.size)
-    with np.load(folder / "worlds.npz") as worlds:
+    worlds_path = folder / CHECKPOINTS.worlds
+    with np.load(worlds_path) as worlds:
         found = worlds["observations"].shape if "observations" in worlds.files else None
     if found != expected:
-        raise ConfigError(f"{folder / 'worlds.npz'}: observations of shape {found}, the run's "
+        raise ConfigError(f"{worlds_path}: observations of shape {found}, the run's "
                           f"config.json says {expected} (worlds, AUVs, observation size)")
 
 
@@ -262,8 +271,7 @@ def _check_resumable(out: Path, steps: int | None) -> None:
 
     path = out / "config.json"
     config = load_expert_config(str(path), **read_json_object(path, "the run's config.json"))
-    is_gail = (out / "gail.json").exists()
-    _check_checkpoint(out, config, ("discriminator.pt",) if is_gail else (), steps)
+    _check_checkpoint(out, config, gail=(out / "gail.json").exists(), steps=steps)
 
 
 RECORDED_SOURCE_KEYS = ("dataset", "minari_dataset", "eval_env", "scenario", "scenario_config",
@@ -307,8 +315,8 @@ def _resumed_offline(out: Path, steps: int | None) -> tuple[OfflineConfig, dict[
 # ------------------------------------------------------------------------------ commands
 
 
-def _expert_config(args: argparse.Namespace, command: str,
-                   extra: tuple[str, ...] = ()) -> ExpertConfig:
+def _expert_config_from_options(args: argparse.Namespace, command: str,
+                                extra: tuple[str, ...] = ()) -> ExpertConfig:
     """The run's settings from the options (train-expert and train-gail; ``extra``: more of
     ExpertConfig's fields), checked, and its scenario loaded once to check it too."""
     from rl.config import load_expert_config
@@ -326,7 +334,7 @@ def _train_expert(args: argparse.Namespace) -> int:
     from rl.maisac import MAISACTrainer
 
     with _owned_out(args.out, "train-expert") as out:
-        config = _expert_config(args, "train-expert", SHAPING_OPTIONS)
+        config = _expert_config_from_options(args, "train-expert", SHAPING_OPTIONS)
         if args.resume:  # the run's own config, with --steps if given
             if not (out / "config.json").exists():
                 raise ConfigError(f"{out}: no run to resume (no config.json)")
@@ -334,7 +342,7 @@ def _train_expert(args: argparse.Namespace) -> int:
             expert = MAISACTrainer.resume(out, args.steps, args.device).train(
                 progress=not args.quiet)
         else:
-            if (out / "checkpoints" / "latest").exists():
+            if CHECKPOINTS.has_checkpoint(out):
                 raise ConfigError(f"{out}: holds a run already; pass --resume to continue it or "
                                   "choose another --out")
             expert = MAISACTrainer(config, out).train(progress=not args.quiet)
@@ -348,7 +356,7 @@ def _train_gail(args: argparse.Namespace) -> int:
     from rl.gail import GAILConfig, GAILTrainer, read_gail_config
 
     with _owned_out(args.out, "train-gail") as out:
-        config = _expert_config(args, "train-gail")
+        config = _expert_config_from_options(args, "train-gail")
         try:
             if args.resume:
                 if not (out / "gail.json").exists():
@@ -359,7 +367,7 @@ def _train_gail(args: argparse.Namespace) -> int:
             else:
                 if args.dataset is None:
                     raise ConfigError("--dataset FILE is required (the expert demonstrations)")
-                if (out / "checkpoints" / "latest").exists():
+                if CHECKPOINTS.has_checkpoint(out):
                     raise ConfigError(f"{out}: holds a run already; pass --resume or another --out")
                 trainer = GAILTrainer(config, out, GAILConfig(
                     dataset=args.dataset, **given(args, DISCRIMINATOR_OPTIONS)))
@@ -500,7 +508,7 @@ def _gym_expert(args: argparse.Namespace) -> int:
 
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
     """The options train-expert and train-gail share (a MAISAC run's)."""
-    add_options(parser, ExpertConfig, EXPERT_OPTIONS, aliases={"n_worlds": ("--worlds",)})
+    add_options(parser, ExpertConfig, EXPERT_OPTIONS)
     add_options(parser, SACConfig, SAC_OPTIONS)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="scenario override, e.g. max_steps=200 (repeatable)")

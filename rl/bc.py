@@ -8,14 +8,13 @@ differ only in how they learn. Same interface as ``rl.maicql.MAICQL``.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import torch
 from pydantic import Field
 
 from rl.config import ConfigModel, Hidden, Number, hidden_field
-from rl.networks import TanhGaussianActor, agent_generators, optimiser_step
+from rl.networks import StateDictMixin, TanhGaussianActor, agent_generators, optimiser_step
 
 
 class BCConfig(ConfigModel):
@@ -23,7 +22,9 @@ class BCConfig(ConfigModel):
     learning_rate: Number = Field(3e-4, gt=0, description="Adam's learning rate (CORL's BC)")
 
 
-class BC:
+class BC(StateDictMixin):
+    STATE = ("actor", "optimizer")
+
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
                  config: BCConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or BCConfig()
@@ -42,11 +43,3 @@ class BC:
     @torch.no_grad()
     def act(self, observations: torch.Tensor) -> torch.Tensor:
         return self.actor.deterministic(observations)
-
-    def state_dict(self) -> dict:
-        return {"actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        state = copy.deepcopy(state)
-        self.actor.load_state_dict(state["actor"])
-        self.optimizer.load_state_dict(state["optimizer"])

@@ -47,18 +47,17 @@ def _metavar(model: type[BaseModel], name: str) -> str:
 
 
 def add_options(parser: argparse.ArgumentParser, model: type[BaseModel], names: Iterable[str],
-                *, aliases: Mapping[str, tuple[str, ...]] | None = None,
-                notes: Mapping[str, str] | None = None) -> None:
-    """``--name`` for each of ``model``'s fields ``names`` (``aliases``: more option strings
-    of a field; ``notes``: a few words put in front of its help)."""
+                *, notes: Mapping[str, str] | None = None) -> None:
+    """``--name`` for each of ``model``'s fields ``names`` (``notes``: a few words put in
+    front of its help)."""
     for name in names:
         field = model.model_fields[name]
         words = [f"{notes[name]}:"] if notes and name in notes else []
         words += [field.description] if field.description else []
         if not field.is_required():
             words.append(f"(default {_shown(field.get_default(call_default_factory=True))})")
-        parser.add_argument(f"--{name.replace('_', '-')}", *(aliases or {}).get(name, ()),
-                            dest=name, type=_reader(model, name), default=None,
+        parser.add_argument(f"--{name.replace('_', '-')}", dest=name,
+                            type=_reader(model, name), default=None,
                             required=field.is_required(), metavar=_metavar(model, name),
                             help=" ".join(words).replace("%", "%%"))
 

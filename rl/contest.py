@@ -67,8 +67,8 @@ def _refuse_study_owned(stage: str, settings: Mapping[str, Any]) -> None:
 # ------------------------------------------------------------------ the expert (MAISAC)
 
 
-def _expert_config(stage: str, settings: Mapping[str, Any], scenario: str = "calm",
-                   overrides: Mapping[str, Any] | None = None, seed: int = 0):
+def _stage_expert_config(stage: str, settings: Mapping[str, Any], scenario: str = "calm",
+                         overrides: Mapping[str, Any] | None = None, seed: int = 0):
     from rl.config import load_expert_config
 
     _refuse_study_owned(stage, settings)
@@ -79,7 +79,7 @@ def _expert_config(stage: str, settings: Mapping[str, Any], scenario: str = "cal
 
 
 def check_expert_settings(settings: dict[str, Any]) -> None:
-    _expert_config("expert", settings)
+    _stage_expert_config("expert", settings)
 
 
 def _expert_key_settings(config: Any) -> dict[str, Any]:
@@ -95,7 +95,7 @@ def _expert_key_settings(config: Any) -> dict[str, Any]:
 
 def resolved_expert_settings(settings: dict[str, Any]) -> dict[str, Any]:
     """A MAISAC run's full ``ExpertConfig``, defaults included, less what the study sets."""
-    return _expert_key_settings(_expert_config("expert", settings))
+    return _expert_key_settings(_stage_expert_config("expert", settings))
 
 
 def steps_setting(resolved: dict[str, Any]) -> int:
@@ -104,17 +104,18 @@ def steps_setting(resolved: dict[str, Any]) -> int:
 
 
 def train_expert(context: StageContext) -> None:
+    from rl.checkpoints import CHECKPOINTS
     from rl.maisac import MAISACTrainer
 
     out, hook = context.out_dir, relabel_hook(context.reward, context.scenario)
-    if (out / "checkpoints" / "latest").exists():  # an interrupted run: continue it
+    if CHECKPOINTS.has_checkpoint(out):  # an interrupted run: continue it
         # The stage's device, resolved again: the study may resume on another machine.
         trainer = MAISACTrainer.resume(out, device=context.settings.get("device", "auto"))
         trainer.reward_relabel = hook  # hooks are not checkpointed
         trainer.train(progress=False)
         return
-    config = _expert_config("expert", context.settings, context.scenario_source,
-                            context.overrides, context.seed)
+    config = _stage_expert_config("expert", context.settings, context.scenario_source,
+                                  context.overrides, context.seed)
     MAISACTrainer(config, out, reward_relabel=hook).train(progress=False)
 
 
@@ -188,7 +189,7 @@ def _offline_config(stage: str, settings: Mapping[str, Any], seed: int = 0):
     return config
 
 
-def check_offline_settings(settings: dict[str, Any], stage: str) -> None:
+def check_offline_stage_settings(settings: dict[str, Any], stage: str) -> None:
     """A stage's settings of an offline learner (``stage``: its name, 'maicql', 'bc' or
     'iql'), checked by ``rl.offline.OfflineConfig``."""
     _offline_config(stage, settings)
@@ -218,7 +219,7 @@ def _resolved_offline_settings(stage: str) -> Callable[[dict[str, Any]], dict[st
 
 def _offline_settings_check(stage: str) -> Callable[[dict[str, Any]], None]:
     def check(settings: dict[str, Any]) -> None:
-        check_offline_settings(settings, stage)
+        check_offline_stage_settings(settings, stage)
 
     check.__name__ = check.__qualname__ = f"check_{stage}_settings"
     return check
@@ -277,7 +278,7 @@ def _gail_discriminator(discriminator: Mapping[str, Any], dataset: str = DATASET
 
 def check_gail_settings(settings: dict[str, Any]) -> None:
     generators, discriminator = _gail_parts(settings)
-    _expert_config("gail", generators)
+    _stage_expert_config("gail", generators)
     _gail_discriminator(discriminator)
 
 
@@ -289,21 +290,22 @@ def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
     generators, discriminator = _gail_parts(settings)
     config = _gail_discriminator(discriminator)
     exclude = {"dataset"} | ({"gradient_penalty"} if config.gradient_penalty == 0 else set())
-    return {**_expert_key_settings(_expert_config("gail", generators)),
+    return {**_expert_key_settings(_stage_expert_config("gail", generators)),
             "discriminator": config.model_dump(mode="json", exclude=exclude)}
 
 
 def train_gail(context: StageContext) -> None:
+    from rl.checkpoints import CHECKPOINTS
     from rl.gail import GAILTrainer
 
     out = context.out_dir
-    if (out / "checkpoints" / "latest").exists():
+    if CHECKPOINTS.has_checkpoint(out):
         GAILTrainer.resume(out, device=context.settings.get("device", "auto")).train(
             progress=False)
         return
     generators, discriminator = _gail_parts(context.settings)
-    config = _expert_config("gail", generators, context.scenario_source,
-                            context.overrides, context.seed)
+    config = _stage_expert_config("gail", generators, context.scenario_source,
+                                  context.overrides, context.seed)
     dataset = str(context.inputs["dataset"] / DATASET_FILE)
     GAILTrainer(config, out, _gail_discriminator(discriminator, dataset)).train(progress=False)
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
+from rl.checkpoints import CHECKPOINTS
 from rl.config import (
     ConfigModel,
     ExpertConfig,
@@ -35,7 +36,7 @@ from rl.config import (
 )
 from rl.device import resolve_device
 from rl.maisac import MAISACTrainer
-from rl.networks import BatchedMLP, agent_generators, optimiser_step
+from rl.networks import BatchedMLP, StateDictMixin, agent_generators, optimiser_step
 from rl.sb3_adapter import RelabelledReplayBuffer, filled_rows
 from study.world import seeding
 from study.world.config import load_scenario
@@ -43,8 +44,10 @@ from study.world.core import NodeRepairCore
 from study.world.io import write_text_atomic
 
 
-class Discriminator:
+class Discriminator(StateDictMixin):
     """D_j(s, a) for every agent, batched; ``update`` is one step of L_D."""
+
+    STATE = ("net", "optimizer")
 
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...],
                  seeds: list[int], learning_rate: float, device: str = "cpu",
@@ -91,16 +94,6 @@ class Discriminator:
         points = (mix * expert + (1.0 - mix) * generated).requires_grad_(True)
         (gradient,) = torch.autograd.grad(self.net(points).sum(), points, create_graph=True)
         return ((gradient.norm(dim=-1) - 1.0) ** 2).mean(dim=1).sum()
-
-    def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict()}
-
-    def load_state_dict(self, state: dict) -> None:
-        import copy
-
-        state = copy.deepcopy(state)
-        self.net.load_state_dict(state["net"])
-        self.optimizer.load_state_dict(state["optimizer"])
 
 
 class GAILConfig(ConfigModel):
@@ -217,11 +210,12 @@ class GAILTrainer(MAISACTrainer):
 
     def save_extra(self, folder: Path) -> None:
         torch.save({"discriminator": self.discriminator.state_dict(),
-                    "batches": self._disc_batches.get_state()}, folder / "discriminator.pt")
+                    "batches": self._disc_batches.get_state()}, folder / CHECKPOINTS.discriminator)
 
     def load_extra(self, folder: Path) -> None:
         # On the CPU: the batch generator's state is a CPU tensor; load_state_dict moves the
         # weights to the discriminator's device.
-        state = torch.load(folder / "discriminator.pt", weights_only=False, map_location="cpu")
+        state = torch.load(folder / CHECKPOINTS.discriminator, weights_only=False,
+                           map_location="cpu")
         self.discriminator.load_state_dict(state["discriminator"])
         self._disc_batches.set_state(state["batches"])

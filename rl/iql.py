@@ -33,14 +33,19 @@ deterministic-policy option. With β = 0 every weight is 1 and L_π is exactly t
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 
 import torch
 from pydantic import Field
 
 from rl.config import CriticConfig, Number, Precision, precision_field
-from rl.networks import BatchedMLP, actor_and_twin_critics, bf16_autocast, warn_if_bf16_is_emulated
+from rl.networks import (
+    BatchedMLP,
+    StateDictMixin,
+    actor_and_twin_critics,
+    bf16_autocast,
+    warn_if_bf16_is_emulated,
+)
 
 
 class IQLConfig(CriticConfig):
@@ -69,7 +74,10 @@ def advantage_weights(advantage: torch.Tensor, temperature: float,
     return torch.exp(temperature * advantage).clamp_(max=max_weight)
 
 
-class IQL:
+class IQL(StateDictMixin):
+    STATE = ("actor", "critic", "critic_target", "value", "actor_optimizer",
+             "critic_optimizer", "value_optimizer")
+
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
                  config: IQLConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or IQLConfig()
@@ -141,25 +149,3 @@ class IQL:
     def act(self, observations: torch.Tensor) -> torch.Tensor:
         """Deterministic actions [N, B, A] for observations [N, B, D]."""
         return self.actor.deterministic(observations)
-
-    # ---------------------------------------------------------------------------- state
-
-    def state_dict(self) -> dict:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(), "value": self.value.state_dict(),
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "value_optimizer": self.value_optimizer.state_dict(),
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        # A private copy: torch's optimisers would otherwise keep the caller's moment tensors.
-        state = copy.deepcopy(state)
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.value.load_state_dict(state["value"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.value_optimizer.load_state_dict(state["value_optimizer"])

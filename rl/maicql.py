@@ -25,7 +25,6 @@ density 2^−|A| and K policy actions at s and at s', each weighted by its own d
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Sequence
 
@@ -34,6 +33,7 @@ from pydantic import Field
 
 from rl.config import CriticConfig, Integer, Number, Precision, precision_field
 from rl.networks import (
+    StateDictMixin,
     actor_and_twin_critics,
     bf16_autocast,
     draws_on,
@@ -69,7 +69,13 @@ class MAICQLConfig(CriticConfig):
     precision: Precision = precision_field()
 
 
-class MAICQL:
+class MAICQL(StateDictMixin):
+    STATE = ("actor", "critic", "critic_target", "log_alpha", "actor_optimizer",
+             "critic_optimizer", "alpha_optimizer", "log_alpha_prime", "alpha_prime_optimizer",
+             "generators")
+    # Checkpoints from before the Lagrangian variant lack its α' and α' optimiser.
+    OPTIONAL_STATE = frozenset({"log_alpha_prime", "alpha_prime_optimizer"})
+
     def __init__(self, n_agents: int, obs_dim: int, act_dim: int, seeds: Sequence[int],
                  config: MAICQLConfig | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config = config or MAICQLConfig()
@@ -250,35 +256,3 @@ class MAICQL:
     def act(self, observations: torch.Tensor) -> torch.Tensor:
         """Deterministic actions [N, B, A] for observations [N, B, D]."""
         return self.actor.deterministic(observations)
-
-    # ---------------------------------------------------------------------------- state
-
-    def state_dict(self) -> dict:
-        return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha,
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "alpha_optimizer": self.alpha_optimizer.state_dict(),
-            "log_alpha_prime": self.log_alpha_prime,
-            "alpha_prime_optimizer": self.alpha_prime_optimizer.state_dict(),
-            "generators": [g.get_state() for g in self.generators],
-        }
-
-    def load_state_dict(self, state: dict) -> None:
-        # A private copy: torch's optimisers would otherwise keep the caller's moment tensors.
-        state = copy.deepcopy(state)
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
-        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-        if "log_alpha_prime" in state:  # checkpoints before the Lagrangian variant lack it
-            with torch.no_grad():
-                self.log_alpha_prime.copy_(state["log_alpha_prime"])
-            self.alpha_prime_optimizer.load_state_dict(state["alpha_prime_optimizer"])
-        for generator, saved in zip(self.generators, state["generators"], strict=True):
-            generator.set_state(saved)

@@ -42,6 +42,7 @@ import torch
 from gymnasium import spaces
 
 from rl import checkpoints, sb3_adapter
+from rl.checkpoints import CHECKPOINTS
 from rl.config import ExpertConfig
 from rl.device import resolve_device
 from rl.expert import ExpertPolicy, export_expert, file_sha256, load_models, weights_sha256
@@ -225,7 +226,7 @@ class MAISACTrainer:
                 if self.steps_done // config.checkpoint_every > before // config.checkpoint_every:
                     self.save_checkpoint()
         latest = self.latest_checkpoint()
-        if not latest or latest.name != checkpoints.step_name(self.steps_done):
+        if not latest or latest.name != CHECKPOINTS.step_name(self.steps_done):
             self.save_checkpoint()
         return self.finish()
 
@@ -234,15 +235,11 @@ class MAISACTrainer:
 
     # ---------------------------------------------------------------------------- checkpoints
 
-    @property
-    def checkpoint_dir(self) -> Path:
-        return self.out_dir / "checkpoints"
-
     def latest_checkpoint(self) -> Path | None:
-        return checkpoints.latest(self.checkpoint_dir)
+        return CHECKPOINTS.latest(self.out_dir)
 
     def save_checkpoint(self) -> Path:
-        final = checkpoints.save(self, self.checkpoint_dir)
+        final = checkpoints.save(self, self.out_dir)
         self._write_curve()
         return final
 

@@ -14,6 +14,7 @@ import itertools
 import math
 import warnings
 from collections.abc import Sequence
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -202,3 +203,44 @@ def actor_and_twin_critics(n_agents: int, obs_dim: int, act_dim: int, hidden: Se
     critic = TwinCritic(n_agents, obs_dim, act_dim, hidden, init).to(device)
     critic_target = copy.deepcopy(critic).requires_grad_(False)
     return actor, critic, critic_target, init
+
+
+class StateDictMixin:
+    """``state_dict`` and ``load_state_dict`` of a learner (MAICQL, IQL, BC; GAIL's
+    discriminators) from the attributes its class names in ``STATE``, in that order: a
+    module's or an optimiser's own ``state_dict``, a tensor itself (loaded back in place), a
+    list of generators their states. ``OPTIONAL_STATE``: entries that checkpoints written by
+    older versions lack (left as built when absent)."""
+
+    STATE: ClassVar[tuple[str, ...]] = ()
+    OPTIONAL_STATE: ClassVar[frozenset[str]] = frozenset()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {name: _state_of(getattr(self, name)) for name in self.STATE}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        # A private copy: torch's optimisers would otherwise keep the caller's moment tensors.
+        state = copy.deepcopy(state)
+        for name in self.STATE:
+            if name in self.OPTIONAL_STATE and name not in state:
+                continue
+            _load_state(getattr(self, name), state[name])
+
+
+def _state_of(part: Any) -> Any:
+    if isinstance(part, torch.Tensor):
+        return part
+    if isinstance(part, list):  # generators
+        return [generator.get_state() for generator in part]
+    return part.state_dict()
+
+
+def _load_state(part: Any, saved: Any) -> None:
+    if isinstance(part, torch.Tensor):
+        with torch.no_grad():
+            part.copy_(saved)
+    elif isinstance(part, list):
+        for generator, generator_state in zip(part, saved, strict=True):
+            generator.set_state(generator_state)
+    else:
+        part.load_state_dict(saved)

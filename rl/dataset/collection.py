@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
+from rl.checkpoints import CHECKPOINTS
 from rl.dataset.replay import replay_episodes
 from rl.dataset.rollouts import rollout
 from rl.dataset.schema import FORMAT, VERSION, Dataset, DatasetError, pad_and_join
@@ -165,7 +167,7 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     ``medium_target``: the normalised return the medium policy is calibrated to."""
     import torch
 
-    from rl.expert import ExpertPolicy, file_sha256
+    from rl.expert import file_sha256
 
     if mixture not in MIXTURES:
         raise DatasetError(f"unknown mixture '{mixture}' (known: {', '.join(MIXTURES)})")
@@ -175,54 +177,17 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
     models = _load_models(expert_path)
     seeds_all = episode_seeds(seed, episodes, "train")
     reference_seeds = episode_seeds(seed, min(episodes, 10), "validation")
-    expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
-    random_return = mean_metrics(evaluate(config, RandomPolicy(seed, action_size(config)),
-                                          reference_seeds))
-    references = {"expert": expert_return["cumulative_reward"],
-                  "random": random_return["cumulative_reward"]}
+    references = reference_returns(config, models, seed, reference_seeds)
     medium_epsilon, medium_score = (
         calibrate_medium(config, models, seed, reference_seeds, references, medium_target)
         if uses_medium(mixture) else (float("nan"), float("nan")))
-    parts, described, offset = [], [], 0
-    for source, share in MIXTURES[mixture]:
-        count = episodes - offset if source == MIXTURES[mixture][-1][0] else round(share * episodes)
-        seeds = seeds_all[offset:offset + count]
-        offset += count
-        if not seeds:
-            raise DatasetError(f"mixture '{mixture}' needs at least {len(MIXTURES[mixture])} "
-                               f"episodes (one per part), got {episodes}")
-        if source == "replay":
-            pointer = run_dir / "checkpoints" / "latest"
-            latest = pointer.read_text(encoding="utf-8").strip() if pointer.is_file() else ""
-            folder = run_dir / "checkpoints" / latest
-            paths = sorted(folder.glob("agent*_buffer.pkl"), key=lambda p: int(p.stem[5:-7]))
-            if not latest or len(paths) != config.n_auvs:
-                raise DatasetError(f"{run_dir}: no checkpoint with the replay buffers of its "
-                                   f"{config.n_auvs} AUVs (checkpoints/latest)")
-            parts.append(replay_episodes(paths, count))
-            described.append({"source": "replay", "episodes": int(parts[-1]["lengths"].size),
-                              "checkpoint": latest})
-            continue
-        if source == "medium-replay":
-            # Even steps in ε from random to the medium policy, as many as there are episodes
-            # up to MEDIUM_REPLAY_LEVELS, so the medium level itself is always rolled out.
-            levels = np.linspace(1.0, medium_epsilon, min(MEDIUM_REPLAY_LEVELS, len(seeds)))
-            shares = np.array_split(np.asarray(seeds), levels.size)
-            for level, (epsilon, level_seeds) in enumerate(zip(levels, shares, strict=True)):
-                policy = EpsilonRandomPolicy(ExpertPolicy(models), float(epsilon), seed + level)
-                parts.append(rollout(config, policy, level_seeds.tolist(), max_worlds,
-                                     reward_relabel))
-            described.append({"source": source, "episodes": count,
-                              "epsilons": [float(e) for e in levels],
-                              "medium_normalised_return": medium_score})
-            continue
-        if source == "medium":
-            policy = EpsilonRandomPolicy(ExpertPolicy(models), medium_epsilon, seed)
-            note = {"epsilon": medium_epsilon, "medium_normalised_return": medium_score}
-        else:
-            policy, note = _source_policy(source, models, seed, config)
-        parts.append(rollout(config, policy, seeds, max_worlds, reward_relabel))
-        described.append({"source": source, "episodes": count, **note})
+    sources = _Sources(run_dir, config, models, seed, max_worlds, reward_relabel,
+                       medium_epsilon, medium_score)
+    parts, described = [], []
+    for source, seeds in _part_seeds(mixture, seeds_all):
+        arrays, note = sources.part(source, seeds)
+        parts.extend(arrays)
+        described.append(note)
     arrays = pad_and_join(parts)
     metadata = {
         "format": FORMAT,
@@ -246,6 +211,98 @@ def collect(expert_dir: Path, episodes: int, mixture: str = "expert", seed: int 
         "expert_files_sha256": file_sha256(sorted(expert_path.glob("agent*.zip"))),
     }
     return Dataset(arrays, metadata)
+
+
+def reference_returns(config: ScenarioConfig, models: list, seed: int,
+                      reference_seeds: list[int]) -> dict[str, float]:
+    """The mean returns of the deterministic expert and of the random policy on the
+    reference episodes: the 100 and the 0 of the normalised score."""
+    from rl.expert import ExpertPolicy
+
+    expert_return = mean_metrics(evaluate(config, ExpertPolicy(models), reference_seeds))
+    random_return = mean_metrics(evaluate(config, RandomPolicy(seed, action_size(config)),
+                                          reference_seeds))
+    return {"expert": expert_return["cumulative_reward"],
+            "random": random_return["cumulative_reward"]}
+
+
+def _part_seeds(mixture: str, seeds_all: list[int]) -> list[tuple[str, list[int]]]:
+    """Each part of ``mixture`` (its source) with its share of the episodes' seeds, the last
+    part taking what rounding left; ``DatasetError`` if a part would have none."""
+    episodes, parts, offset = len(seeds_all), [], 0
+    for source, share in MIXTURES[mixture]:
+        count = episodes - offset if source == MIXTURES[mixture][-1][0] else round(share * episodes)
+        seeds = seeds_all[offset:offset + count]
+        offset += count
+        if not seeds:
+            raise DatasetError(f"mixture '{mixture}' needs at least {len(MIXTURES[mixture])} "
+                               f"episodes (one per part), got {episodes}")
+        parts.append((source, seeds))
+    return parts
+
+
+@dataclass(frozen=True)
+class _Sources:
+    """What the parts of one collection are recorded from: the expert's run and models, the
+    calibrated medium policy, how to roll out."""
+
+    run_dir: Path
+    config: ScenarioConfig
+    models: list
+    seed: int
+    max_worlds: int
+    reward_relabel: Any
+    medium_epsilon: float
+    medium_score: float
+
+    def part(self, source: str, seeds: list[int]
+             ) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+        """The episodes of one part (``source`` on ``seeds``) and its entry in the metadata's
+        ``parts``."""
+        from rl.expert import ExpertPolicy
+
+        if source == "replay":
+            return self._replay(len(seeds))
+        if source == "medium-replay":
+            return self._medium_replay(seeds)
+        if source == "medium":
+            policy = EpsilonRandomPolicy(ExpertPolicy(self.models), self.medium_epsilon,
+                                         self.seed)
+            note = {"epsilon": self.medium_epsilon, "medium_normalised_return": self.medium_score}
+        else:
+            policy, note = _source_policy(source, self.models, self.seed, self.config)
+        arrays = rollout(self.config, policy, seeds, self.max_worlds, self.reward_relabel)
+        return [arrays], {"source": source, "episodes": len(seeds), **note}
+
+    def _replay(self, count: int) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+        """The most recent complete episodes of the expert's replay buffers (its latest
+        checkpoint's)."""
+        checkpoint = CHECKPOINTS.latest(self.run_dir)
+        paths = CHECKPOINTS.buffers(checkpoint) if checkpoint is not None else []
+        if len(paths) != self.config.n_auvs:
+            raise DatasetError(f"{self.run_dir}: no checkpoint with the replay buffers of its "
+                               f"{self.config.n_auvs} AUVs (checkpoints/latest)")
+        arrays = replay_episodes(paths, count)
+        return [arrays], {"source": "replay", "episodes": int(arrays["lengths"].size),
+                          "checkpoint": checkpoint.name}
+
+    def _medium_replay(self, seeds: list[int]
+                       ) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+        """Even steps in ε from random to the medium policy, as many as there are episodes up
+        to MEDIUM_REPLAY_LEVELS, so the medium level itself is always rolled out."""
+        from rl.expert import ExpertPolicy
+
+        levels = np.linspace(1.0, self.medium_epsilon, min(MEDIUM_REPLAY_LEVELS, len(seeds)))
+        shares = np.array_split(np.asarray(seeds), levels.size)
+        parts = []
+        for level, (epsilon, level_seeds) in enumerate(zip(levels, shares, strict=True)):
+            policy = EpsilonRandomPolicy(ExpertPolicy(self.models), float(epsilon),
+                                         self.seed + level)
+            parts.append(rollout(self.config, policy, level_seeds.tolist(), self.max_worlds,
+                                 self.reward_relabel))
+        return parts, {"source": "medium-replay", "episodes": len(seeds),
+                       "epsilons": [float(e) for e in levels],
+                       "medium_normalised_return": self.medium_score}
 
 
 EXPERT_INFO_KEYS = ("scenario", "overrides", "sha256", "steps")

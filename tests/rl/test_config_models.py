@@ -148,10 +148,11 @@ def test_the_options_are_the_models_fields_with_their_defaults(command, models):
         assert action.help.endswith(f"(default {_shown(default)})"), (name, action.help)
 
 
-def test_n_worlds_keeps_its_old_option_name():
-    args = _subcommand("train-expert").parse_args(["--worlds", "3", "--out", "o"])
-    assert args.n_worlds == 3
-    assert _subcommand("train-expert").parse_args(["--n-worlds", "5", "--out", "o"]).n_worlds == 5
+@pytest.mark.parametrize("command", ["train-expert", "train-gail"])
+def test_n_worlds_has_one_option_name(command):
+    assert _subcommand(command).parse_args(["--n-worlds", "5", "--out", "o"]).n_worlds == 5
+    with pytest.raises(ConfigError, match="unrecognized arguments: --worlds 3"):
+        _parser().parse_args([command, "--worlds", "3", "--out", "o"])
 
 
 @pytest.mark.parametrize(("stage", "settings", "message"), [
@@ -162,7 +163,7 @@ def test_n_worlds_keeps_its_old_option_name():
     ("maicql", {"seed": 1}, "stages.maicql.seed: set by the study"),
 ])
 def test_stage_settings_errors_name_the_stage_and_setting(stage, settings, message):
-    from rl.contest import check_offline_settings as check_stage
+    from rl.contest import check_offline_stage_settings as check_stage
 
     with pytest.raises(ConfigError) as err:
         check_stage(settings, stage)

@@ -169,19 +169,19 @@ def test_a_bad_expectile_is_refused():
     ({"temperature": math.inf}, "temperature must be a finite number"),
 ])
 def test_stage_settings_refuse_a_bad_iql_setting(settings, message):
-    from rl.contest import check_offline_settings
+    from rl.contest import check_offline_stage_settings
     from study.world.config import ConfigError
 
     with pytest.raises(ConfigError, match=message) as err:
-        check_offline_settings(settings, "iql")
+        check_offline_stage_settings(settings, "iql")
     assert "\n" not in str(err.value) and str(err.value).startswith("stages.iql.")
 
 
 def test_stage_settings_accept_iql_settings_and_the_registry_has_iql():
-    from rl.contest import check_offline_settings
+    from rl.contest import check_offline_stage_settings
     from study.world.registry import get_method, get_stage
 
-    check_offline_settings({"expectile": 0.9, "temperature": 0, "steps": 10}, "iql")
+    check_offline_stage_settings({"expectile": 0.9, "temperature": 0, "steps": 10}, "iql")
     assert get_stage("iql").needs == ("dataset",)
     method = get_method("IQL")
     assert method.kind == "learner" and method.needs == ("iql",)

@@ -173,6 +173,36 @@ def test_lagrangian_state_round_trips_through_state_dict():
     assert learner.update(batch) == copy.update(batch)
 
 
+
+def test_a_state_from_before_the_lagrangian_variant_still_loads():
+    learner = MAICQL(2, OBS, ACT, [5, 6], CONFIG)
+    learner.update(random_batch(2, 0))
+    state = learner.state_dict()
+    older = {key: value for key, value in state.items()
+             if key not in ("log_alpha_prime", "alpha_prime_optimizer")}
+    copy = MAICQL(2, OBS, ACT, [7, 8], CONFIG)
+    copy.load_state_dict(older)
+    assert torch.equal(copy.log_alpha_prime, torch.zeros(2))  # as built
+    batch = random_batch(2, 1)
+    assert learner.update(batch) == copy.update(batch)
+
+
+def test_a_loaded_state_is_a_private_copy():
+    """Changing the state after loading it changes nothing of the learner it was loaded into
+    (torch's optimisers would otherwise share the moment tensors)."""
+    learner = MAICQL(1, OBS, ACT, [3], CONFIG)
+    learner.update(random_batch(1, 0))
+    state = learner.state_dict()
+    copy = MAICQL(1, OBS, ACT, [4], CONFIG)
+    copy.load_state_dict(state)
+    moments = copy.actor_optimizer.state_dict()["state"][0]["exp_avg"].clone()
+    with torch.no_grad():
+        state["log_alpha"].add_(1.0)
+        for saved in state["actor_optimizer"]["state"].values():
+            saved["exp_avg"].add_(1.0)
+    assert not torch.equal(copy.log_alpha, learner.log_alpha)
+    assert torch.equal(copy.actor_optimizer.state_dict()["state"][0]["exp_avg"], moments)
+
 def test_the_cloning_term_pulls_the_policy_towards_the_data_actions():
     batch = random_batch(2, 3)
     batch["actions"] = torch.full_like(batch["actions"], 0.9)

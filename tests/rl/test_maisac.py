@@ -112,7 +112,7 @@ def test_a_resumed_runs_logs_and_fingerprint_equal_an_uninterrupted_runs(tmp_pat
 def test_sigkill_then_resume_continues_the_curve_without_gap_or_repeat(tmp_path):
     out = tmp_path / "run"
     args = [sys.executable, "-m", "rl", "train-expert", "--scenario", "calm",
-            "--set", "max_steps=40", "--set", "n_nodes=8", "--seed", "3", "--worlds", "4",
+            "--set", "max_steps=40", "--set", "n_nodes=8", "--seed", "3", "--n-worlds", "4",
             "--checkpoint-every", "160", "--eval-episodes", "2", "--learning-starts", "80",
             "--batch-size", "32", "--buffer-size", "2000", "--hidden", "32,32",
             "--out", str(out), "--quiet"]

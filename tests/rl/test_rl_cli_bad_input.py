@@ -188,7 +188,7 @@ def _state(folder: Path) -> dict[str, tuple[int, int, str] | None]:
 
 # ------------------------------------------------------------------------------ the cases
 
-TINY_SAC = ["--steps", "40", "--worlds", "4", "--eval-episodes", "1", "--learning-starts", "8",
+TINY_SAC = ["--steps", "40", "--n-worlds", "4", "--eval-episodes", "1", "--learning-starts", "8",
             "--batch-size", "8", "--buffer-size", "2000", "--hidden", "8", "--quiet"]
 EXPERT = ["train-expert", *WORLD, *TINY_SAC]
 COLLECT = ["collect", "--episodes", "2"]
@@ -228,10 +228,11 @@ CASES: list[tuple[list[str], str] | tuple[list[str], str, Damage]] = [
     ([*EXPERT, "--steps", "0", "--out", "{TMP}/o"], STEPS + "'0'"),
     ([*EXPERT, "--steps=-5", "--out", "{TMP}/o"], STEPS + "'-5'"),
     ([*EXPERT, "--steps", "many", "--out", "{TMP}/o"], STEPS + "'many'"),
-    ([*EXPERT, "--worlds", "0", "--out", "{TMP}/o"],
-     "--n-worlds/--worlds must be an integer from 1 to 4096, got '0'"),
-    ([*EXPERT, "--n-worlds", "5000", "--out", "{TMP}/o"], "--n-worlds/--worlds must be an "
+    ([*EXPERT, "--n-worlds", "0", "--out", "{TMP}/o"],
+     "--n-worlds must be an integer from 1 to 4096, got '0'"),
+    ([*EXPERT, "--n-worlds", "5000", "--out", "{TMP}/o"], "--n-worlds must be an "
      "integer from 1 to 4096, got '5000'"),
+    ([*EXPERT, "--worlds", "4", "--out", "{TMP}/o"], "unrecognized arguments: --worlds 4"),
     ([*EXPERT, "--batch-size", "0", "--out", "{TMP}/o"],
      "--batch-size must be an integer from 1 to 65536, got '0'"),
     ([*EXPERT, "--learning-rate", "nan", "--out", "{TMP}/o"],
