@@ -30,7 +30,7 @@ from study.world.config import (
     to_toml,
 )
 from study.world.registry import method_names
-from study.world.rewards.designed import designed_reward_names
+from study.world.rewards.designed import designed_reward_names, get_designed_reward
 
 # Deterministic (the same examples every run) and many: the faults were single characters.
 ROUND_TRIP = settings(max_examples=1000, deadline=None, derandomize=True)
@@ -185,7 +185,10 @@ def study_fields(draw: st.DrawFn) -> dict[str, Any]:
         "overrides": {**draw(overrides()), **(SCORES if scores else {})},
         "stages": stages,
         "mixtures": mixtures,
-        "reward": draw(st.sampled_from(designed_reward_names())),
+        # The built-in rewards: a test elsewhere registers an untrusted one ("sneaky"), which
+        # load_study rightly refuses.
+        "reward": draw(st.sampled_from([name for name in designed_reward_names()
+                                        if get_designed_reward(name).trusted])),
     }
 
 
