@@ -9,8 +9,11 @@ starts), so stepping is deterministic and a batch of B worlds equals B separate 
 The step is compiled with numba: plain loops over worlds, AUVs and nodes, written next to the
 equations they implement (docs/design.md says why: both the one-world and the 1024-world speed
 targets are out of reach of array-at-a-time numpy). Large batches are split into ranges of
-worlds stepped on all cores at once (the compiled loops release the GIL). One step of one
-world, in order:
+worlds stepped on all cores at once (the compiled loops release the GIL). It stays one file
+over 600 lines on purpose: the step's eight parts below share the world's array layout and
+numba compiles them together, so splitting them would scatter one equation-ordered loop over
+modules whose cached kernels numba would not invalidate together. One step of one world, in
+order:
 
  1. action → commanded ground velocity u (``auv.action_mode``: "cartesian", u = (a0, a1)·v_max
     with ‖u‖ clipped to v_max, or "polar", speed from a0 and heading a1·π); an AUV that is
