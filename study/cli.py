@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -99,6 +101,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    from study.executors import ClusterError
     from study.pipeline import StudyError, load_study, run_study
 
     config = load_study(
@@ -116,11 +119,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
         out_dir = run_study(config, Path(args.runs), Path(args.out), executor=args.executor,
                             workers=args.workers, address=args.address,
                             progress=not args.quiet)
-    except StudyError as err:
+    except (StudyError, ClusterError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
-    print(f"wrote {out_dir / 'report.md'}, {out_dir / 'report.html'} and "
-          f"{out_dir / 'results.csv'}")
+    shown = Path(args.out) / out_dir.name  # the folder as the user gave it
+    print(f"wrote {shown / 'report.md'}, {shown / 'report.html'} and {shown / 'results.csv'}")
     return 0
 
 
@@ -138,9 +141,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
     study_dir = Path(args.runs) / args.name
     manifest = study_dir / "manifest.json"
     with contextlib.ExitStack() as owned:
-        if manifest.exists():  # not while a study changes its runs (nor writes this report)
-            # read-only runs need no lock: no study can change them either
-            with contextlib.suppress(PermissionError):
+        # Not while a study changes its runs (nor writes this report). A lock is for writers:
+        # read-only runs (an archive on a read-only mount) need none, no study changes them.
+        if manifest.exists() and os.access(study_dir, os.W_OK):
+            with contextlib.suppress(PermissionError, OSError):
                 owned.enter_context(hold_folder(study_dir, "--runs"))
         try:
             out_dir = write_report(manifest, Path(args.out) / args.name)
@@ -238,6 +242,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _what_to_fix(err: OSError) -> str:
+    """What must change before the same command can succeed, as the error says it."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "there is room"
+    if err.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return "that folder is writable"
+    return "that is fixed"
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     print(f"warning: {message}", file=sys.stderr if file is None else file)
 
@@ -254,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except OSError as err:  # a full disk, a folder made read-only while it ran
         print(f"error: {os_error_line(err)}; finished work is kept, run the same command "
-              "again once there is room", file=sys.stderr)
+              f"again once {_what_to_fix(err)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(interrupted_line(f"python -m study {args.command}", "what finished is kept; run "

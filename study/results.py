@@ -128,6 +128,7 @@ def _from_runs(manifest_path: Path) -> StudyResults:
     study_dir = manifest_path.parent
     job_rows = []
     for job in jobs:
+        _check_known(manifest_path, job)
         folder = study_dir / job["folder"]
         if not (folder / "done.json").exists():
             raise ResultsError(f"{folder}: job '{job['label']}' has not finished (run the "
@@ -151,6 +152,22 @@ def _from_runs(manifest_path: Path) -> StudyResults:
                 else pd.DataFrame(columns=list(EPISODE_FRAME_COLUMNS)))
     episodes["normalised_score"] = _normalised(episodes, references)
     return StudyResults(study_dir, config, _typed(episodes), job_frame, manifest)
+
+
+def _check_known(manifest_path: Path, job: dict[str, Any]) -> None:
+    """``ResultsError`` for a manifest job whose stage or method this project does not know:
+    its files cannot have been written by this code, so nothing of it is trusted."""
+    from study.world.registry import method_names, stage_names
+
+    stage, method = job.get("stage"), job.get("method")
+    if stage != "evaluate" and stage not in stage_names():
+        raise ResultsError(f"{manifest_path}: job '{job.get('label')}' names stage {stage!r}, "
+                           f"which this project does not know (its stages: evaluate, "
+                           f"{', '.join(stage_names())})")
+    if stage == "evaluate" and method not in method_names():
+        raise ResultsError(f"{manifest_path}: job '{job.get('label')}' names method "
+                           f"{method!r}, which this project does not know (its methods: "
+                           f"{', '.join(method_names())})")
 
 
 def _from_report(folder: Path) -> StudyResults:

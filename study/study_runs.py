@@ -9,7 +9,7 @@ from typing import Any
 
 import pandas as pd
 
-from study.results import StudyResults, load_results
+from study.results import ResultsError, StudyResults, load_results
 
 
 @dataclass
@@ -52,6 +52,11 @@ def read_runs(manifest_path: Path) -> StudyRuns:
         raise FileNotFoundError(f"{manifest_path}: no study manifest (run the study first)")
     results = load_results(manifest_path)
     manifest = results.manifest
+    named = results.config.get("name")
+    if named != manifest_path.parent.name:  # a study folder copied under another name
+        raise ResultsError(f"{manifest_path}: the manifest of study '{named}', not of "
+                           f"'{manifest_path.parent.name}'; report it under its own name "
+                           f"(a runs folder with it in {named}/, and --name {named})")
     shown = table_mixture(results.config)
     evaluate_dirs, stage_dirs = {}, {}
     for job in results.jobs.itertuples():

@@ -26,6 +26,8 @@ a study (``run_study``) and keeps every name importable from ``study.pipeline``.
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
 from pathlib import Path
 
@@ -50,10 +52,14 @@ from study.pipeline.jobs import (
 from study.pipeline.manifest import write_manifest
 from study.pipeline.running import (
     EPISODE_COLUMNS,
+    NOT_SHARED,
     OUTPUTS_KEY,
+    FolderNotShared,
+    StudyMark,
     changed_output,
     evaluate_method,
     job_progress,
+    missing_done,
     run_job,
     verify_finished,
 )
@@ -62,8 +68,9 @@ from study.world.io import hold_folder
 
 __all__ = [
     "DATASET_STAGE", "DONE_FILE", "EPISODE_COLUMNS", "EVALUATION_RESULT_VERSION",
-    "MAX_EPISODES", "MAX_NAME_LENGTH", "OUTPUTS_KEY", "PROGRESS_FILE", "STUDY_PRESETS",
-    "EvaluationContext", "Job", "StudyConfig", "StudyError", "build_jobs", "changed_output",
+    "MAX_EPISODES", "MAX_NAME_LENGTH", "NOT_SHARED", "OUTPUTS_KEY", "PROGRESS_FILE", "RAY_LOG",
+    "STUDY_PRESETS", "EvaluationContext", "FolderNotShared", "Job", "StudyConfig",
+    "StudyError", "StudyMark", "absolute", "build_jobs", "changed_output",
     "check_separate_folders", "check_study_name", "evaluate_method", "evaluation_cost_group",
     "job_progress", "load_study", "run_job", "run_study", "write_manifest",
 ]
@@ -79,6 +86,9 @@ def check_separate_folders(runs_root: Path, reports_root: Path, name: str) -> No
                           "them different folders")
 
 
+RAY_LOG = "ray.log"  # runs/<study>/: Ray's own log lines, kept off the terminal
+
+
 class StudyError(RuntimeError):
     """A job failed; the finished jobs are kept and the message names the failed stage."""
 
@@ -92,29 +102,58 @@ def run_study(config: StudyConfig, runs_root: Path = Path("runs"),
     The study's folder ``runs_root/<name>/`` is owned by this process throughout
     (``hold_folder``): a second study of the same name and runs folder is refused with
     ``FolderInUse`` naming this one, so that no job ever runs twice at once."""
-    from study.executors import make_executor, run_graph
+    from study.executors import make_executor
     from study.report import write_report
 
+    # Absolute before any job is sent: a job on another node (or a Ray worker started in
+    # another folder) reads the same path the driver means.
+    runs_root, reports_root = absolute(runs_root), absolute(reports_root)
+    study_dir = runs_root / config.name
     jobs = build_jobs(config, runs_root)
     check_separate_folders(runs_root, reports_root, config.name)
     # The lock outside the executor: it is let go only once every worker has stopped. (A bad
     # --executor, --workers or --address still leaves nothing: the lock removes the folder
     # it made, empty.)
-    with hold_folder(Path(runs_root) / config.name, "--runs"), \
-            make_executor(executor, workers=workers, address=address) as backend:
+    with hold_folder(study_dir, "--runs"), \
+            make_executor(executor, workers=workers, address=address,
+                          log_path=study_dir / RAY_LOG) as backend:
         for note in verify_finished(jobs):
             print(note, file=sys.stderr)
         manifest = write_manifest(config, jobs, runs_root)
         pending = [job for job in jobs if not job.done]
-        failures = run_graph(pending, backend, run_job, progress=progress,
-                             label=f"study {config.name}",
-                             progress_of=job_progress) if pending else {}
+        failures = _run_pending(pending, backend, study_dir, progress, config.name)
         if failures:
             first_key, message = next(iter(failures.items()))
             first = next(j for j in jobs if j.key == first_key)
+            if NOT_SHARED in message:  # the setup, not the job: bad input
+                raise ConfigError(f"--runs {runs_root}: job '{first.label}': "
+                                  f"{message.split(': ', 1)[-1]}")
             more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
             details = first.out_dir / "error.txt"
             raise StudyError(f"stage '{first.label}' failed: {message}{more}; finished stages "
-                             f"are kept in {Path(runs_root) / config.name}"
+                             f"are kept in {study_dir}"
                              + (f", details in {details}" if details.exists() else ""))
-    return write_report(manifest, Path(reports_root) / config.name)
+    return write_report(manifest, reports_root / config.name)
+
+
+def _run_pending(pending: list[Job], backend, study_dir: Path, progress: bool,
+                 name: str) -> dict[str, str]:
+    """Run the unfinished jobs; {failed job key: message}. The driver's mark is in the
+    study's folder only while they run (``StudyMark``): like the lock, it belongs to a run."""
+    from study.executors import run_graph
+
+    if not pending:
+        return {}
+    mark = StudyMark.write(study_dir)
+    try:
+        return run_graph(pending, backend, functools.partial(run_job, mark=mark),
+                         progress=progress, label=f"study {name}", progress_of=job_progress,
+                         check_finished=missing_done)
+    finally:
+        mark.remove()
+
+
+def absolute(path: Path) -> Path:
+    """``path`` made absolute against this process's working folder, ``..`` taken out and
+    symbolic links kept (a link every node has means the same on each)."""
+    return Path(os.path.abspath(path))

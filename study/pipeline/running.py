@@ -10,10 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import secrets
 import shutil
+import socket
 import time
 import traceback
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from study.pipeline.jobs import DONE_FILE, PROGRESS_FILE, EvaluationContext, Job
@@ -63,12 +67,65 @@ def _record(context: EvaluationContext, spec, episode_seed: int, index: int) -> 
                     method=context.method, scenario=context.scenario.name)
 
 
-def run_job(job: Job) -> float:
+NOT_SHARED = "--runs must be a folder every node shares"
+MARK_FILE = ".driver.json"  # hidden: the checks that a folder is empty or finished skip it
+
+
+class FolderNotShared(RuntimeError):
+    """A job's node does not see the study's folder the driver wrote (``StudyMark``)."""
+
+
+@dataclass(frozen=True)
+class StudyMark:
+    """A token the driver writes in the study's folder before any job starts, and each job
+    looks for on arrival: on a cluster the jobs exchange only folder paths, and a node that
+    sees another folder at that path (its own disk, an unmounted share) would work there, out
+    of the driver's sight."""
+
+    folder: Path  # runs/<study>/, an absolute path
+    token: str
+
+    @classmethod
+    def write(cls, folder: Path) -> StudyMark:
+        mark = cls(Path(folder), secrets.token_hex(16))
+        write_text_atomic(mark.folder / MARK_FILE, json.dumps(
+            {"token": mark.token, "driver": f"pid {os.getpid()} on {socket.gethostname()}"}))
+        return mark
+
+    def remove(self) -> None:
+        (self.folder / MARK_FILE).unlink(missing_ok=True)
+
+    def check(self) -> None:
+        """``FolderNotShared`` naming this node and the path unless it sees the driver's
+        token there."""
+        try:
+            seen = json.loads((self.folder / MARK_FILE).read_text(encoding="utf-8"))["token"]
+        except (OSError, ValueError, KeyError, TypeError):
+            seen = None
+        if seen != self.token:
+            what = "another study's folder" if seen is not None else "no study folder"
+            raise FolderNotShared(f"node {socket.gethostname()} sees {what} at {self.folder}: "
+                                  f"{NOT_SHARED}")
+
+
+def missing_done(job: Job) -> str | None:
+    """Why ``job``, reported finished by its node, is not finished as this process sees it
+    (no ``done.json`` in its folder), or None."""
+    if (job.out_dir / DONE_FILE).exists():
+        return None
+    return (f"{FolderNotShared.__name__}: its node finished it, but {job.out_dir / DONE_FILE} "
+            f"is not there as the driver sees it: {NOT_SHARED}")
+
+
+def run_job(job: Job, mark: StudyMark | None = None) -> float:
     """Run one job in its folder (unless finished) and mark it done; returns its wall time.
+    ``mark``: the driver's token, checked first (``StudyMark``).
 
     torch runs single-threaded in every job, whatever the executor, so that results do not
     depend on how jobs are spread over cores (float reductions differ between thread counts).
     """
+    if mark is not None:
+        mark.check()
     if job.done:
         return 0.0
     import torch

@@ -120,6 +120,9 @@ def check_output_folder(path: Path, what: str) -> Path:
     path = Path(path)
     existing = path
     while not existing.exists():
+        if existing.is_symlink():  # exists() follows links: this one points nowhere
+            raise ValueError(f"{what} {path}: {existing} is a symbolic link to "
+                             f"{os.readlink(existing)}, which does not exist")
         if existing.parent == existing:
             break
         existing = existing.parent

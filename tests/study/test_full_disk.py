@@ -120,7 +120,7 @@ def test_a_study_on_a_full_disk(tmp_path, monkeypatch, capsys):
                      "--out", str(tmp_path / where / "reports")])
 
     disk = FullDisk(monkeypatch)
-    disk.fill_at(3)  # the manifest and study.toml fit; the job's first file does not
+    disk.fill_at(4)  # the manifest, study.toml and the driver's mark fit; the job's does not
     status = study("full")
     err = capsys.readouterr().err
     assert status == 1 and err.count("\n") == 1 and FULL in err, err
