@@ -1,5 +1,5 @@
 """A killed study leaves no process behind: the process pool's workers exit when the study
-process is gone (study.executors._exit_with_parent), and multiprocessing's resource tracker
+process is gone (study.executors.local._exit_with_parent), and multiprocessing's resource tracker
 follows them; the next invocation reruns the jobs the kill interrupted."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from study.executors import _exit_with_parent
+from study.executors.local import _exit_with_parent
 
 ROOT = Path(__file__).resolve().parents[2]
 

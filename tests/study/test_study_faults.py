@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 from study.cli import main
-from study.executors import _answers, _host_port, _SplitStream, run_graph
+from study.executors import run_graph
+from study.executors.ray_cluster import _answers, _host_port, _SplitStream
 from study.pipeline import (
     NOT_SHARED,
     FolderNotShared,
