@@ -491,21 +491,13 @@ def _pair_distance(s: WorldArrays, b: int, j: int, k: int) -> float:
 
 
 @world_helper
-def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
-                terminated, truncated, previous_target, priority, feasible, b: int) -> None:
-    """Steps 1-8 for world b."""
-    n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
-    dt = p.dt
-    # Steps 1-3: motion and energy.
-    for j in range(n_auvs):
-        _move_and_spend(s, p, vortices, background, actions, step_energy, b, j)
-    s.t[b] += 1
-
-    # Step 4: repairs. Finish the ones in progress, then start new ones on arrival.
+def _repair_step(s, p, previous_target, b: int) -> None:
+    """Step 4 for world b: finish the repairs in progress, then start new ones on arrival."""
+    n_auvs = s.position.shape[1]
     for j in range(n_auvs):
         previous_target[b, j] = s.target[b, j]
         if s.repairing[b, j]:
-            s.repair_left[b, j] -= dt
+            s.repair_left[b, j] -= p.dt
             if s.repair_left[b, j] <= 1e-9:
                 _finish_repair(s, b, j)
     for j in range(n_auvs):
@@ -517,13 +509,17 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
             if p.repair_time <= 0.0:
                 _finish_repair(s, b, j)
 
-    # Step 5: backlog b_i += (λ_i − ℓ_i)·dt within [0, θ_max]; scheduled failures.
-    now = s.t[b] * dt
+
+@world_helper
+def _node_step(s, p, b: int) -> tuple[bool, bool]:
+    """Step 5 for world b: backlog b_i += (λ_i − ℓ_i)·dt within [0, θ_max], and the scheduled
+    failures. Returns (a failure still scheduled, a node damaged now)."""
+    now = s.t[b] * p.dt
     pending = False
     any_damaged = False
-    for m in range(n_nodes):
+    for m in range(s.node_position.shape[1]):
         rate = _transmission_rate(s, p, b, m)
-        backlog = s.backlog[b, m] + (s.arrival_rate[b, m] - rate) * dt
+        backlog = s.backlog[b, m] + (s.arrival_rate[b, m] - rate) * p.dt
         s.backlog[b, m] = min(max(backlog, 0.0), p.storage_max)
         if s.failure_time[b, m] <= now:
             s.damaged[b, m] = True
@@ -531,12 +527,18 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
             s.to_repair[b] += 1
         pending |= s.failure_time[b, m] < np.inf
         any_damaged |= s.damaged[b, m]
+    return pending, any_damaged
 
-    # Step 6: collisions (rising edge of contact) and rewards R1-R4.
+
+@world_helper
+def _collide_and_reward(s, p, rewards, terms, step_energy, previous_target, b: int) -> float:
+    """Step 6 for world b: collisions (rising edge of contact) and rewards R1-R4. Returns the
+    team's repair rate now (Σ_j 𝓑_j^c / 𝓑, Eq. 16's sum)."""
+    n_auvs = s.position.shape[1]
     repaired_total = 0
     for j in range(n_auvs):
         repaired_total += s.repaired[b, j]
-    rate_now = repaired_total / max(s.to_repair[b], 1)  # Σ_j 𝓑_j^c / 𝓑 (Eq. 16's sum)
+    rate_now = repaired_total / max(s.to_repair[b], 1)
     repair_signal = rate_now if p.repair_level else rate_now - s.team_repair_rate[b]
     s.team_repair_rate[b] = rate_now
     for j in range(n_auvs):
@@ -571,6 +573,21 @@ def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy
             s.term_totals[term, b, j] += terms[term, b, j]
         rewards[b, j] = reward
         s.episode_return[b, j] += reward
+    return rate_now
+
+
+@world_helper
+def _step_world(s, p, vortices, background, actions, rewards, terms, step_energy,
+                terminated, truncated, previous_target, priority, feasible, b: int) -> None:
+    """Steps 1-8 for world b."""
+    n_auvs = s.position.shape[1]
+    # Steps 1-3: motion and energy.
+    for j in range(n_auvs):
+        _move_and_spend(s, p, vortices, background, actions, step_energy, b, j)
+    s.t[b] += 1
+    _repair_step(s, p, previous_target, b)  # step 4
+    pending, any_damaged = _node_step(s, p, b)  # step 5
+    rate_now = _collide_and_reward(s, p, rewards, terms, step_energy, previous_target, b)
 
     # Step 7: episode end. With R2 as a level, an early finish would forfeit the level
     # reward of the steps it saved: pay it now, so finishing never loses to loitering.
