@@ -294,6 +294,14 @@ def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
             "discriminator": config.model_dump(mode="json", exclude=exclude)}
 
 
+def gail_report_note(settings: dict[str, Any]) -> str:
+    """The report's sentence on what GAIL's generators learn from."""
+    penalty = resolved_gail_settings(settings)["discriminator"].get("gradient_penalty", 0.0)
+    penalised = (f" (each with a gradient penalty, λ = {penalty:g}: Gulrajani et al. 2017, as "
+                 "in DAC)" if penalty else "")
+    return f"GAIL's generators learn from their discriminators{penalised}."
+
+
 def train_gail(context: StageContext) -> None:
     from rl.checkpoints import CHECKPOINTS
     from rl.gail import GAILTrainer
@@ -328,10 +336,12 @@ def _stage(name: str, needs: tuple[str, ...], run: Callable[[StageContext], None
            check: Callable[[dict[str, Any]], None],
            resolve: Callable[[dict[str, Any]], dict[str, Any]], description: str,
            work: Callable[[dict[str, Any]], int] = steps_setting,
-           uses_reward: bool = False) -> None:
+           uses_reward: bool = False,
+           report_note: Callable[[dict[str, Any]], str] = lambda settings: "") -> None:
     register_stage(StageSpec(name, needs, run, check, description, uses_reward=uses_reward,
                              resolve_settings=resolve, result_version=RESULT_VERSION[name],
-                             work=work, prior_s_per_unit=PRIOR_S_PER_UNIT[name]))
+                             work=work, prior_s_per_unit=PRIOR_S_PER_UNIT[name],
+                             report_note=report_note))
 
 
 _stage("expert", (), train_expert, check_expert_settings, resolved_expert_settings,
@@ -345,7 +355,7 @@ for _algo, _description in (("maicql", "MAICQL (Eqs. 20-24) on the dataset"),
     _stage(_algo, ("dataset",), train_offline(_algo), _offline_settings_check(_algo),
            _resolved_offline_settings(_algo), _description)
 _stage("gail", ("dataset",), train_gail, check_gail_settings, resolved_gail_settings,
-       "GAIL: discriminators + SAC generators in the simulator")
+       "GAIL: discriminators + SAC generators in the simulator", report_note=gail_report_note)
 
 register_method(MethodSpec("MAICQL", "learner", None, "offline conservative Q-learning per AUV",
                            needs=("maicql",), load_policy=offline_policy("maicql")))

@@ -67,15 +67,19 @@ def training_reward_note(config: dict[str, Any]) -> str:
     learners = (f" (which {', '.join(offline[:-1])}{' and ' if len(offline) > 1 else ''}"
                 f"{offline[-1]} {'learns' if len(offline) == 1 else 'learn'} from)"
                 if offline else "")
-    penalty = (config.get("stages", {}).get("gail", {}).get("discriminator", {})
-               .get("gradient_penalty", 0.0))
-    penalised = (f" (each with a gradient penalty, λ = {penalty:g}: Gulrajani et al. 2017, as "
-                 "in DAC)" if penalty else "")
-    gail = (f" GAIL's generators learn from their discriminators{penalised}."
-            if "GAIL" in methods else "")
     return (f"Training reward: the MAISAC expert trained with, and its dataset{learners} "
-            f"records, {reward}.{_dataset_note(config)}{gail} Replay buffers before learning "
-            f"starts: {'; '.join(warmups)}.")
+            f"records, {reward}.{_dataset_note(config)}{_stage_notes(config, methods)} Replay "
+            f"buffers before learning starts: {'; '.join(warmups)}.")
+
+
+def _stage_notes(config: dict[str, Any], methods) -> str:
+    """What each stage the methods need says of its own settings (``StageSpec.report_note``)."""
+    from study.world.registry import get_stage, stages_for
+
+    stages = config.get("stages", {})
+    notes = [get_stage(stage).report_note(stages.get(stage, {}))
+             for stage in stages_for(methods)]
+    return "".join(f" {note}" for note in notes if note)
 
 
 def _dataset_note(config: dict[str, Any]) -> str:

@@ -138,6 +138,9 @@ class StageSpec:
     # its resolved settings, and a unit's seconds until the study has measured its own.
     work: Callable[[dict[str, Any]], int] = field(default=lambda settings: 1)
     prior_s_per_unit: float = 1.0
+    # A sentence the report's training note adds about this stage's settings as the study
+    # gives them ("" for none): the report names no contestant's settings itself.
+    report_note: Callable[[dict[str, Any]], str] = field(default=lambda settings: "")
 
 
 _METHODS: dict[str, MethodSpec] = {}
