@@ -360,8 +360,9 @@ def costs_text(study: str, rows: Sequence[dict], machine: str) -> str:
 
 def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequence[str],
              cruises: dict[str, list[float]]) -> list[str]:
-    """One sentence per scenario on who beats whom, from the tables of this report alone
-    (``cruises``: ``chosen_cruises``), so that the README can quote them checked."""
+    """One item of up to three sentences per scenario (each under 60 words) on who beats
+    whom, from the tables of this report alone (``cruises``: ``chosen_cruises``), so that the
+    README can quote them checked."""
     episodes = runs.table_episodes
     where = episode_set(runs.config)
     said = []
@@ -384,11 +385,11 @@ def findings(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequenc
                       for side in ("ahead", "level", "behind")}
             parts = [f"{SIDE_WORDS[side]}: {', '.join(names)}" for side, names in groups.items()
                      if names]
-            sentence += (f"; against the {reference}{at}, episode for episode (mean Δ net "
+            sentence += (f". Against the {reference}{at}, episode for episode (mean Δ net "
                          f"profit [95%]), {'; '.join(parts)}")
         plan = table.get((REFERENCE_METHOD, scenario, "net_profit"))
         if plan is not None and plan[0] and not math.isnan(plan[0]):
-            sentence += (f"; the best learner reaches {best_iqm / plan[0]:.3f} of the "
+            sentence += (f". The best learner reaches {best_iqm / plan[0]:.3f} of the "
                          f"{REFERENCE_METHOD}'s {plan[0]:.2f}")
             share = gap_share(table, best, reference, scenario)
             if not math.isnan(share):

@@ -36,7 +36,9 @@ def test_the_sentence_follows_the_tables():
     runs, table = _runs({"MAISAC": 2.0, "BC": -3.0})
     [said] = findings(runs, ["calm"], table, ["MAISAC", "BC"], {"calm": [1.0, 1.0]})
     assert said.startswith("`calm` (test episodes): the best learner by net profit is MAISAC")
-    assert "against the greedy controller (tuned) at 1 m/s on every seed" in said
+    assert ". Against the greedy controller (tuned) at 1 m/s on every seed" in said
+    # each sentence short enough to read (the README quotes them)
+    assert all(len(sentence.split()) < 60 for sentence in re.split(r"\. (?=[A-Z])", said))
     assert "ahead of it: MAISAC (+2.00 [+2.00, +2.00])" in said
     assert "behind it: BC (-3.00 [-3.00, -3.00])" in said
     plan = table[("LNS plan", "calm", "net_profit")][0]
