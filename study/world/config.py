@@ -140,9 +140,12 @@ class EnergyConfig(StrictModel):
     """Hydrodynamic drag energy (Eqs. 3-8); REMUS-100-class defaults (docs/model.md)."""
 
     water_density: float = Field(1025.0, gt=0, le=2000, description="ρ_s, kg/m³")
-    drag_coefficient: float = Field(0.42, gt=0, le=10, description="Ψ_d")
-    frontal_area_m2: float = Field(0.0284, gt=0, le=100, description="S_a")
-    efficiency: float = Field(0.5, gt=0, le=1, description="ϑ = ζ, electrical conversion")
+    drag_coefficient: float = Field(0.42, gt=0, le=10,
+                                    description="S_a of Eqs. 3-4, the resistance coefficient")
+    frontal_area_m2: float = Field(0.0284, gt=0, le=100,
+                                   description="Ψ_d of Eqs. 3-4, the front area")
+    efficiency: float = Field(0.5, gt=0, le=1,
+                              description="ϑ of Eq. 5 = ζ of Eq. 7, electrical conversion")
     hotel_power_w: float = Field(0.0, ge=0, le=1e5, description="constant on-board load")
     drag_law: Literal["physical", "paper_literal"] = Field(
         "physical",
