@@ -17,22 +17,31 @@ from study.report_protocol import controller_reference
 from study.results import score_matrix
 from study.stats import Interval, improvement_matrix
 
-PAPER_ORDER = ("MAICQL", "MAISAC", "BC", "GAIL")  # Table I's repair rates, best first
-ORDER_METRICS = {"net_profit": "net profit (the study's main metric)",
-                 "repair_rate": "repair rate (Table I's column)"}
+PAPER_ORDER = ("MAICQL", "MAISAC", "BC", "GAIL")  # Table I, best first on each column
+# The metrics the paper's ordering is tested on, the study's main one and Table I's four
+# columns: metric → (its short name, how the note names it).
+ORDER_METRICS = {"net_profit": ("net profit", "net profit (the study's main metric)"),
+                 "repair_rate": ("repair rate", "repair rate (Table I's column)"),
+                 "cumulative_reward": ("cumulative reward",
+                                       "cumulative reward (Table I's column)"),
+                 "energy_kj": ("energy", "energy, less is better (Table I's column)"),
+                 "collisions": ("collisions", "collisions, fewer is better (Table I's column)")}
+LOWER_IS_BETTER = frozenset({"energy_kj", "collisions"})  # better is less
 
 Matrix = dict[tuple[str, str], Interval]
 
 
 def improvement_on(episodes: pd.DataFrame, methods: Sequence[str], scenarios: Sequence[str],
                    metric: str) -> Matrix:
-    """P(X > Y) of ``metric`` for every ordered pair of ``methods`` that were evaluated in all
-    of ``scenarios``, averaged over those scenarios (rliable's tasks): each score is one
-    evaluation episode, resampled seeds then episodes (``study.stats``)."""
+    """P(X better than Y) of ``metric`` for every ordered pair of ``methods`` that were
+    evaluated in all of ``scenarios``, averaged over those scenarios (rliable's tasks): each
+    score is one evaluation episode, resampled seeds then episodes (``study.stats``). Better is
+    higher, or lower for the metrics of ``LOWER_IS_BETTER``."""
     present = [m for m in methods if all(
         ((episodes["method"] == m) & (episodes["scenario"] == s)).any() for s in scenarios)]
-    scores = {m: [score_matrix(episodes[(episodes["method"] == m)
-                                        & (episodes["scenario"] == s)], metric)
+    sign = -1.0 if metric in LOWER_IS_BETTER else 1.0
+    scores = {m: [sign * score_matrix(episodes[(episodes["method"] == m)
+                                               & (episodes["scenario"] == s)], metric)
                   for s in scenarios] for m in present}
     return improvement_matrix(scores)
 
@@ -82,16 +91,21 @@ def ordering_note(matrices: dict[str, Matrix], scenario: str) -> str:
     if len(order) < 2:
         return f"`{scenario}`: fewer than two of the paper's {', '.join(PAPER_ORDER)} here."
     missing = [m for m in PAPER_ORDER if m not in order]
-    parts = []
+    parts, reversed_on = [], []
     for metric, matrix in matrices.items():
         verdict, pairs = ordering_verdict(matrix, order)
         said = "; ".join(f"P({x} > {y}) = {_probability_text(p)}" for x, y, p in pairs)
         if verdict == "holds":
             said = f"the least sure pair: {said}"
-        parts.append(f"by {ORDER_METRICS.get(metric, metric)} it **{verdict}** ({said})")
+        short, named = ORDER_METRICS.get(metric, (metric, metric))
+        if verdict == "is contradicted":
+            reversed_on.append(", ".join(f"{y} over {x}" for x, y, _ in pairs) + f" by {short}")
+        parts.append(f"by {named} it **{verdict}** ({said})")
     without = f" ({', '.join(missing)} not in this study)" if missing else ""
+    reversal = (f" Reversed against the paper here: {'; '.join(reversed_on)}."
+                if reversed_on else "")
     return (f"`{scenario}`: the paper's ordering {' > '.join(order)}{without}: "
-            f"{'; '.join(parts)}.")
+            f"{'; '.join(parts)}.{reversal}")
 
 
 def improvement_section(report: ReportInputs) -> list[Block]:
@@ -140,7 +154,10 @@ def improvement_section(report: ReportInputs) -> list[Block]:
                                      for metric in ORDER_METRICS}, s) for s in scenarios)
         blocks += [
             Heading(3, "The paper's ordering"),
-            Paragraph("Table I orders the repair rate MAICQL > MAISAC > BC > GAIL. An adjacent "
+            Paragraph("Table I orders MAICQL > MAISAC > BC > GAIL on each of its four "
+                      "columns: cumulative reward and repair rate higher, energy and "
+                      "collisions lower. Here P(X > Y) is the probability that X does better "
+                      "on the metric (for energy and collisions: less). An adjacent "
                       "pair holds when its interval of P(X > Y) lies above 0.5 and "
                       "contradicts the ordering when it lies below; the ordering holds when "
                       "every pair holds, is contradicted when any pair contradicts it, and "

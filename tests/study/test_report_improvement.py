@@ -54,7 +54,7 @@ def test_an_interval_across_half_cannot_tell_the_pair_apart():
 def _episodes(scores: dict[tuple[str, str], list[list[float]]]) -> pd.DataFrame:
     """One row per episode from {(method, scenario): [seeds][episodes] net profits}."""
     rows = [{"method": method, "scenario": scenario, "seed": seed, "episode": episode,
-             "net_profit": value, "repair_rate": value / 100}
+             "net_profit": value, "repair_rate": value / 100, "energy_kj": value}
             for (method, scenario), table in scores.items()
             for seed, values in enumerate(table) for episode, value in enumerate(values)]
     return pd.DataFrame(rows)
@@ -96,3 +96,13 @@ def test_the_note_names_each_metric_its_verdict_and_the_methods_missing():
             "P(MAICQL > MAISAC) = 0.80 [0.60, 0.90])") in note
     assert ("by repair rate (Table I's column) it **is contradicted** (P(MAICQL > MAISAC) = "
             "0.30 [0.10, 0.45])") in note
+
+
+def test_less_energy_is_better_and_a_reversed_ordering_is_said():
+    episodes = _episodes({("MAICQL", "calm"): [[10, 11], [12, 13]],
+                          ("BC", "calm"): [[1, 2], [3, 4]]})
+    energy = improvement_on(episodes, ["MAICQL", "BC"], ["calm"], "energy_kj")
+    assert energy[("BC", "MAICQL")] == (1.0, 1.0, 1.0)  # BC flies on less: better
+    note = ordering_note({"energy_kj": energy}, "calm")
+    assert "by energy, less is better (Table I's column) it **is contradicted**" in note
+    assert note.endswith("Reversed against the paper here: BC over MAICQL by energy.")
