@@ -157,6 +157,31 @@ def test_an_address_where_nothing_listens_is_one_line_exit_2_within_seconds(tmp_
     assert not (tmp_path / "runs").exists() and not (tmp_path / "reports").exists()
 
 
+def test_a_job_whose_node_was_lost_fails_alone_in_one_line_naming_the_node():
+    """What ``wait_any`` reports for a task Ray gave up on (its retries spent), and for a job
+    that raised: one line each, the first naming the node from Ray's own message."""
+    ray = pytest.importorskip("ray", reason="Ray is an optional extra: pip install -e '.[ray]'")
+    from study.executors.ray_cluster import NODE_RETRIES, RayBackend
+
+    def failing(error):
+        def get(ref):
+            raise error
+        return get
+
+    backend = object.__new__(RayBackend)  # no cluster: only the error classification
+    died = ray.exceptions.NodeDiedError(
+        "Task failed because the node it was running on is dead or unavailable. Node IP: "
+        "10.0.0.7, node ID: abc. This can happen if the node was preempted.")
+    backend.ray = type("FakeRay", (), {"exceptions": ray.exceptions,
+                                       "get": staticmethod(failing(died))})
+    line = backend._error("ref")
+    assert line == (f"NodeDiedError: the node running it was lost (node 10.0.0.7), and so "
+                    f"were its {NODE_RETRIES} retries on other nodes")
+    raised = ray.exceptions.RayTaskError("run_job", "Traceback ...", ValueError("bad seed"))
+    backend.ray.get = staticmethod(failing(raised))
+    assert backend._error("ref") == "ValueError: bad seed"
+
+
 def test_ray_s_threads_write_to_the_log_and_every_other_thread_to_the_terminal():
     terminal, log = StringIO(), StringIO()
     split = _SplitStream(terminal, log)
