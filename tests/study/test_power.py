@@ -47,3 +47,21 @@ def test_the_seeds_a_difference_needs():
     # At that many seeds the difference is detectable, at one fewer it is not.
     assert detectable_difference([part, part], 126, 2) <= 1.0 < detectable_difference(
         [part, part], 125, 2)
+
+
+def test_one_episode_or_one_seed_has_no_variance_at_that_level():
+    """A seed of one episode says nothing of the spread within a seed, one seed nothing of the
+    spread between seeds: each is 0, not NaN (ddof = 1 of one value) and not a guess."""
+    one_episode = variance_components(np.array([[1.0], [3.0], [8.0]]))
+    assert one_episode.within_seed == 0.0
+    assert one_episode.between_seeds == pytest.approx(np.var([1.0, 3.0, 8.0], ddof=1))
+    one_seed = variance_components(np.array([[1.0, 3.0, 8.0]]))
+    assert one_seed.between_seeds == 0.0
+    assert one_seed.within_seed == pytest.approx(np.var([1.0, 3.0, 8.0], ddof=1))
+
+
+def test_seeds_needed_scales_with_the_square_of_the_difference():
+    # (z_0.975 + z_0.80)² ≈ 7.849 times 8 (between 7 + within 2 / 2 episodes) over d²:
+    # 15.7, 6.98 and 2.51 seeds, rounded up.
+    part = variance_components(np.array([[1.0, 3.0], [5.0, 7.0]]))
+    assert [seeds_needed([part], 2, d) for d in (2.0, 3.0, 5.0)] == [16, 7, 3]

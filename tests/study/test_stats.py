@@ -162,3 +162,54 @@ def test_improvement_of_nan_scores_is_nan_and_groups_must_pair_up():
                                                             [np.ones((1, 2))]))
     with pytest.raises(ValueError, match="groups"):
         bootstrap_improvement([np.ones((1, 2))], [np.ones((1, 2))] * 2)
+
+
+# ------------------------------------------------------------ the edges mutation testing found
+
+
+def test_the_errors_name_what_is_missing():
+    from study.stats import bootstrap_mean
+
+    with pytest.raises(ValueError, match=r"^need at least one non-empty group$"):
+        bootstrap_mean([])
+    with pytest.raises(ValueError, match=r"^iqm of no scores$"):
+        iqm([])
+    for x, y in (([], [1.0]), ([1.0], [])):
+        with pytest.raises(ValueError, match=r"^probability_of_improvement of no scores$"):
+            probability_of_improvement(x, y)
+
+
+def test_one_score_against_one_is_a_pair_and_a_plain_float():
+    assert probability_of_improvement([2.0], [1.0]) == 1.0
+    assert type(probability_of_improvement([2.0], [1.0, 3.0])) is float
+    assert type(iqm([1.0, 2.0, 3.0, 4.0])) is float
+
+
+def test_the_default_seed_is_zero_and_fixes_the_interval():
+    from study.stats import bootstrap_mean
+
+    groups = [np.array([[1.0, 5.0, 2.0, 8.0], [3.0, 9.0, 4.0, 0.0]])]
+    others = [np.array([[2.0, 4.0, 6.0, 1.0], [7.0, 3.0, 5.0, 2.0]])]
+    for bootstrap in (bootstrap_iqm, bootstrap_mean):
+        assert bootstrap(groups) == bootstrap(groups, seed=0) == bootstrap(groups)
+        assert bootstrap(groups) != bootstrap(groups, seed=1)
+    assert bootstrap_improvement(groups, others) == bootstrap_improvement(groups, others, seed=0)
+    assert bootstrap_improvement(groups, others) != bootstrap_improvement(groups, others, seed=1)
+    matrix = improvement_matrix({"a": groups, "b": others})
+    assert matrix == improvement_matrix({"a": groups, "b": others}, seed=0)
+    assert matrix != improvement_matrix({"a": groups, "b": others}, seed=1)
+
+
+def test_one_seed_still_resamples_its_episodes():
+    """With a single seed the seed draw is fixed: all the interval's width comes from drawing
+    episodes within it."""
+    low, high = bootstrap_iqm([np.array([[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]])])[1:]
+    assert low < high
+
+
+def test_the_interval_is_the_central_level_of_the_replicates():
+    from study.stats import _percentile_interval
+
+    replicates = np.arange(101.0)  # the q-quantile of 0 … 100 is 100·q
+    assert _percentile_interval(50.0, replicates, 0.9) == pytest.approx((50.0, 5.0, 95.0))
+    assert _percentile_interval(50.0, replicates, 0.5) == pytest.approx((50.0, 25.0, 75.0))
