@@ -123,7 +123,10 @@ def _from_runs(manifest_path: Path) -> StudyResults:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
         jobs = manifest["jobs"]
         config = manifest["study"]
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as err:
+        if not isinstance(jobs, list) or not isinstance(config, dict):
+            raise TypeError("its jobs are not a list or its study not an object")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError,
+            RecursionError) as err:
         raise ResultsError(f"{manifest_path}: not a study manifest ({_reason(err)})") from None
     study_dir = manifest_path.parent
     job_rows = []
@@ -159,6 +162,8 @@ def _check_known(manifest_path: Path, job: dict[str, Any]) -> None:
     its files cannot have been written by this code, so nothing of it is trusted."""
     from study.world.registry import method_names, stage_names
 
+    if not isinstance(job, dict):
+        raise ResultsError(f"{manifest_path}: a job entry is not an object ({job!r:.60})")
     stage, method = job.get("stage"), job.get("method")
     if stage != "evaluate" and stage not in stage_names():
         raise ResultsError(f"{manifest_path}: job '{job.get('label')}' names stage {stage!r}, "

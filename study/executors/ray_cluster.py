@@ -31,10 +31,12 @@ class ClusterError(RuntimeError):
 
 def _host_port(address: str) -> tuple[str, int] | None:
     """(host, port) of a ``host:port`` address, or None for one Ray resolves itself
-    (``auto``, ``ray://...``)."""
+    (``auto``, ``ray://...``); ``ConfigError`` for a port outside 1-65535."""
     host, _, port = address.rpartition(":")
     if address == "auto" or "://" in address or not host or not port.isdigit():
         return None
+    if not 1 <= int(port) <= 65535:
+        raise ConfigError(f"--address {address}: port {port} is not in 1-65535")
     return host.strip("[]"), int(port)
 
 
@@ -48,6 +50,8 @@ def _answers(host: str, port: int, timeout: float) -> str | None:
         return f"no answer in {timeout:.0f} s"
     except OSError as err:
         return (err.strerror or str(err)).lower()
+    except (ValueError, OverflowError) as err:  # a host name no resolver accepts ('a..b')
+        return f"not a host name ({err})"
 
 
 class _StderrToFile:
@@ -62,18 +66,21 @@ class _StderrToFile:
 
     def __init__(self, log_path: Path) -> None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.log_path = log_path
+        self.created = not log_path.exists()  # removed again if Ray never starts
+        log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         sys.stderr.flush()
         self._saved_fd = os.dup(2)
         self._saved_stream = sys.stderr
-        log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(log, 2)
         os.close(log)
-        terminal = open(self._saved_fd, "w", buffering=1, encoding="utf-8",  # noqa: SIM115
-                        errors="replace", closefd=False)
+        self._terminal = open(self._saved_fd, "w", buffering=1, encoding="utf-8",  # noqa: SIM115
+                              errors="replace", closefd=False)
         self._saved_stdout = sys.stdout
         log_stream = self._saved_stream  # it writes to fd 2: the log now
-        sys.stderr = _SplitStream(terminal, log_stream)
-        sys.stdout = _SplitStream(self._saved_stdout, log_stream)
+        self._splits = (_SplitStream(self._terminal, log_stream),
+                        _SplitStream(self._saved_stdout, log_stream))
+        sys.stderr, sys.stdout = self._splits
 
     def log_only(self) -> None:
         """From now on every thread's lines go to the log (Ray's shutdown prints there)."""
@@ -87,6 +94,12 @@ class _StderrToFile:
         sys.stdout.flush()
         sys.stderr.flush()
         os.dup2(self._saved_fd, 2)
+        # A library may hold on to a split stream (colorama does): from now on it writes
+        # where the stream it replaced writes, never to the closed descriptor below.
+        stderr_split, stdout_split = self._splits
+        stderr_split.terminal = stderr_split.log = self._saved_stream
+        stdout_split.terminal = stdout_split.log = self._saved_stdout
+        self._terminal.close()  # closefd=False: only the wrapper
         os.close(self._saved_fd)
         sys.stderr, sys.stdout = self._saved_stream, self._saved_stdout
         self._saved_fd = -1
@@ -156,18 +169,24 @@ class RayBackend:
         self._stderr = _StderrToFile(log_path) if log_path is not None else None
         self._started_here = not ray.is_initialized()
         self._head_lost = False
+        self._head_seen = self._head_checked = 0.0
         try:
             if self._started_here:
                 self._init(workers)
             # One job per CPU the cluster has (a local instance: --workers, or every core).
             self.slots = max(int(ray.cluster_resources().get("CPU", 1)), 1)
+            # The head is watched where the driver can reach it; through Ray Client
+            # (ray://) the GCS address is the cluster's own, often not reachable from here.
+            self._gcs = (None if address is not None and "://" in address
+                         else _host_port(ray.get_runtime_context().gcs_address or ""))
+            self._remote = ray.remote(num_cpus=1, max_retries=NODE_RETRIES)(_call)
         except BaseException:
+            if self._started_here and ray.is_initialized():
+                ray.shutdown()
             self._restore_stderr()
+            if self._stderr is not None and self._stderr.created:
+                self._stderr.log_path.unlink(missing_ok=True)  # nothing ran: leave no trace
             raise
-        self._gcs = _host_port(ray.get_runtime_context().gcs_address or "")
-        self._head_seen = time.monotonic()
-        self._head_checked = 0.0
-        self._remote = ray.remote(num_cpus=1, max_retries=NODE_RETRIES)(_call)
 
     def _init(self, workers: int | None) -> None:
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
@@ -200,6 +219,10 @@ class RayBackend:
         now = time.monotonic()
         if self._gcs is None or now - self._head_checked < POLL_S:
             return
+        if now - self._head_checked > 2 * POLL_S:
+            # Not checked for a while (the driver was busy elsewhere): the silence has to
+            # last HEAD_LOST_S from now, not from the last check.
+            self._head_seen = now
         self._head_checked = now
         if _answers(*self._gcs, timeout=POLL_S) is None:
             self._head_seen = now
@@ -231,11 +254,13 @@ class RayBackend:
             return None
         except exceptions.RayTaskError as err:  # the job itself raised
             return one_line(err.cause if isinstance(err.cause, BaseException) else err)
-        except exceptions.RayError as err:  # its worker or node was lost, retries spent
+        except exceptions.NodeDiedError as err:  # its node was lost, and the retries
             node = re.search(r"Node IP: ([^,\s]+)", str(err))
             where = f" (node {node.group(1)})" if node else ""
             return (f"{type(err).__name__}: the node running it was lost{where}, and so "
                     f"were its {NODE_RETRIES} retries on other nodes")
+        except exceptions.RayError as err:  # its worker crashed (memory, a signal), retried
+            return f"{one_line(err)} (after {NODE_RETRIES} retries)"
 
     def _restore_stderr(self) -> None:
         if self._stderr is not None:

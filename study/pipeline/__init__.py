@@ -155,5 +155,15 @@ def _run_pending(pending: list[Job], backend, study_dir: Path, progress: bool,
 
 def absolute(path: Path) -> Path:
     """``path`` made absolute against this process's working folder, ``..`` taken out and
-    symbolic links kept (a link every node has means the same on each)."""
-    return Path(os.path.abspath(path))
+    symbolic links kept (a link every node has means the same on each). The working folder
+    as the shell named it (``$PWD``, where it is this folder): ``os.getcwd()`` resolves its
+    links, into a path the other nodes may not have."""
+    here = os.getcwd()
+    shell = os.environ.get("PWD")
+    if shell and os.path.isabs(shell):
+        try:
+            if os.path.samefile(shell, here):
+                here = shell
+        except OSError:
+            pass
+    return Path(os.path.normpath(os.path.join(here, path)))

@@ -26,16 +26,33 @@ def read_earlier(path: Path) -> tuple[dict[str, Any], str | None]:
         return {}, None
     try:
         earlier = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(earlier, dict):
-            raise ValueError(f"a JSON {type(earlier).__name__}, not an object")
+        _check_history(earlier)
         return earlier, None
-    except (UnicodeDecodeError, ValueError) as err:  # JSONDecodeError is a ValueError
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:  # JSONDecodeError too
         reason = "empty" if path.stat().st_size == 0 else f"not a manifest: {err}"
-    aside = path.with_name(f"{path.name}.unreadable-{time.strftime('%Y%m%d-%H%M%S')}")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    aside = path.with_name(f"{path.name}.unreadable-{stamp}")
+    for attempt in range(2, 1000):  # never over an earlier one set aside in the same second
+        if not aside.exists():
+            break
+        aside = path.with_name(f"{path.name}.unreadable-{stamp}-{attempt}")
     path.rename(aside)
     return {}, (f"note: {path} could not be read ({reason}); set aside as {aside.name} and "
                 "rebuilt from the study's config and its jobs' done.json files (the commits "
                 "and machines of earlier runs are not in it)")
+
+
+def _check_history(earlier: Any) -> None:
+    """``ValueError`` unless ``earlier`` is a manifest whose history the study extends: an
+    object, its ``git_commits`` a list of strings, its ``machines`` a list of objects."""
+    if not isinstance(earlier, dict):
+        raise ValueError(f"a JSON {type(earlier).__name__}, not an object")
+    commits = earlier.get("git_commits", [])
+    if not isinstance(commits, list) or not all(isinstance(c, str) for c in commits):
+        raise ValueError("git_commits is not a list of commits")
+    machines = earlier.get("machines", [])
+    if not isinstance(machines, list) or not all(isinstance(m, dict) for m in machines):
+        raise ValueError("machines is not a list of machine records")
 
 
 def write_manifest(config: StudyConfig, jobs: Sequence[Job], runs_root: Path) -> Path:

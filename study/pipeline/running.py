@@ -22,7 +22,14 @@ from pathlib import Path
 
 from study.pipeline.jobs import DONE_FILE, PROGRESS_FILE, EvaluationContext, Job
 from study.world.config import ConfigError
-from study.world.io import csv_text, file_sha256, folder_checksums, write_text_atomic
+from study.world.io import (
+    LOCK_FILE,
+    csv_text,
+    file_sha256,
+    folder_checksums,
+    hold_folder,
+    write_text_atomic,
+)
 from study.world.metrics import METRIC_NAMES
 from study.world.progress import read_progress, reporting_to
 from study.world.registry import get_method, get_stage
@@ -108,11 +115,22 @@ class StudyMark:
                                   f"{NOT_SHARED}")
 
 
-def missing_done(job: Job) -> str | None:
+DONE_GRACE_S = 30.0  # how long the driver looks for a done.json its node says it wrote
+
+
+def missing_done(job: Job, grace_s: float = DONE_GRACE_S) -> str | None:
     """Why ``job``, reported finished by its node, is not finished as this process sees it
-    (no ``done.json`` in its folder), or None."""
-    if (job.out_dir / DONE_FILE).exists():
-        return None
+    (no ``done.json`` in its folder), or None. Looked for again for ``grace_s`` seconds,
+    listing the folder each time: an NFS client may go on saying a file another node made
+    is missing until its attribute cache expires (30-60 s by default)."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        with contextlib.suppress(OSError):
+            if DONE_FILE in os.listdir(job.out_dir):  # a listing revalidates the folder
+                return None
+        if time.monotonic() >= deadline:
+            break
+        time.sleep(1.0)
     return (f"{FolderNotShared.__name__}: its node finished it, but {job.out_dir / DONE_FILE} "
             f"is not there as the driver sees it: {NOT_SHARED}")
 
@@ -128,10 +146,19 @@ def run_job(job: Job, mark: StudyMark | None = None) -> float:
         mark.check()
     if job.done:
         return 0.0
+    # One attempt at a time in a job's folder: a Ray retry beside an attempt on a node that
+    # is cut off but still running, or a rerun beside the orphans of a lost head, is refused
+    # (FolderInUse, naming the holder) instead of writing over the other's files.
+    with hold_folder(job.out_dir, f"job '{job.label}'"):
+        return _run_job_held(job)
+
+
+def _run_job_held(job: Job) -> float:
     import torch
 
+    if job.done:  # finished by the attempt that held the folder before
+        return 0.0
     torch.set_num_threads(1)
-    job.out_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(job.out_dir / "job.json", json.dumps(job.spec, indent=2, default=str))
     start = time.perf_counter()
     try:
@@ -151,7 +178,8 @@ def run_job(job: Job, mark: StudyMark | None = None) -> float:
     (job.out_dir / "error.txt").unlink(missing_ok=True)
     write_text_atomic(job.out_dir / DONE_FILE, json.dumps({
         "wall_s": wall, "label": job.label, "finished": time.time(),
-        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE, PROGRESS_FILE))},
+        OUTPUTS_KEY: folder_checksums(job.out_dir, exclude=(DONE_FILE, PROGRESS_FILE,
+                                                            LOCK_FILE))},
         indent=1))
     return wall
 
@@ -173,7 +201,7 @@ def changed_output(folder: Path) -> str | None:
         return f"{DONE_FILE} is unreadable"
     if recorded is None:
         done = done if isinstance(done, dict) else {}
-        done[OUTPUTS_KEY] = folder_checksums(folder, exclude=(DONE_FILE,))
+        done[OUTPUTS_KEY] = folder_checksums(folder, exclude=(DONE_FILE, LOCK_FILE))
         write_text_atomic(done_path, json.dumps(done, indent=1))
         return None
     if not isinstance(recorded, dict):

@@ -81,11 +81,30 @@ def test_a_job_on_a_node_that_sees_another_folder_fails_in_one_line_naming_node_
     assert not job.out_dir.exists()  # refused on arrival: nothing written
 
 
+def test_a_second_attempt_at_a_job_while_the_first_runs_is_refused(tmp_path):
+    """A Ray retry beside an attempt that still runs on a node cut off from the driver (or a
+    rerun beside the orphans of a lost head) must not write over the other's files."""
+    from study.world.io import FolderInUse, hold_folder
+
+    config = load_study("smoke", name="tiny", methods=("random",), scenarios=("calm",),
+                        seeds=(0,))
+    job = next(j for j in build_jobs(config, tmp_path / "runs") if j.stage == "evaluate")
+    with hold_folder(job.out_dir, "the first attempt"), \
+            pytest.raises(FolderInUse, match=f"job '{job.label}'.*in use by pid"):
+        run_job(job)
+    assert not (job.out_dir / "done.json").exists()
+    run_job(job)  # the first attempt gone: this one runs, and its checksums skip the lock
+    done = json.loads((job.out_dir / "done.json").read_text())
+    assert ".lock" not in done["outputs"] and "episodes.csv" in done["outputs"]
+    assert not (job.out_dir / ".lock").exists()
+
+
 def test_a_job_its_node_finished_without_a_done_file_here_fails_naming_the_folder(tmp_path):
     config = load_study("smoke", name="tiny", methods=("random",), scenarios=("calm",),
                         seeds=(0,))
     jobs = [job for job in build_jobs(config, tmp_path / "runs") if job.stage == "evaluate"]
-    assert "done.json" in missing_done(jobs[0]) and NOT_SHARED in missing_done(jobs[0])
+    said = missing_done(jobs[0], grace_s=0.0)
+    assert "done.json" in said and NOT_SHARED in said
 
     class Backend:  # each job "finishes" on a node that writes where the driver cannot see
         slots = 1
@@ -97,11 +116,11 @@ def test_a_job_its_node_finished_without_a_done_file_here_fails_naming_the_folde
             return [(handle, None) for handle in handles]
 
     failures = run_graph(jobs, Backend(), lambda job: None, progress=False,
-                         check_finished=missing_done)
+                         check_finished=lambda job: missing_done(job, grace_s=0.0))
     assert set(failures) == {job.key for job in jobs}
     (jobs[0].out_dir).mkdir(parents=True)
     (jobs[0].out_dir / "done.json").write_text("{}")
-    assert missing_done(jobs[0]) is None
+    assert missing_done(jobs[0], grace_s=0.0) is None
 
 
 def test_the_driver_sends_absolute_paths_whatever_folder_it_runs_in(tmp_path, monkeypatch):
@@ -130,6 +149,11 @@ def test_the_driver_sends_absolute_paths_whatever_folder_it_runs_in(tmp_path, mo
 
 
 def test_host_port_reads_an_address_and_leaves_ray_s_own_forms_to_ray():
+    from study.world.config import ConfigError
+
+    with pytest.raises(ConfigError, match="port 70000 is not in 1-65535"):
+        _host_port("head:70000")
+    assert _answers("a..b", 6379, 1.0) is not None  # a name no resolver takes: a reason
     assert _host_port("10.0.0.1:6379") == ("10.0.0.1", 6379)
     assert _host_port("[::1]:6379") == ("::1", 6379)
     assert _host_port("auto") is None
@@ -203,7 +227,10 @@ def test_ray_s_threads_write_to_the_log_and_every_other_thread_to_the_terminal()
 # ------------------------------------------------------------ the manifest
 
 
-@pytest.mark.parametrize("content", [b"", b"\xff\xfe not json", b"[1, 2]", b'{"jobs": '])
+@pytest.mark.parametrize("content", [
+    b"", b"\xff\xfe not json", b"[1, 2]", b'{"jobs": ', b'{"git_commits": 5}',
+    b'{"git_commits": ["abc", 3]}', b'{"machines": null}', b'{"machines": ["x"]}',
+    b"[" * 100000 + b"]" * 100000])
 def test_a_corrupt_or_empty_manifest_is_set_aside_and_the_rerun_rebuilds_it(
         finished, tmp_path, capsys, content):
     root = _copy(finished, tmp_path)
