@@ -229,12 +229,11 @@ def _where(scenario: str, mixture: str | None) -> str:
 
 
 def _designed_reward_digest(name: str) -> str:
-    from study.world.rewards import get_designed_reward
-    from study.world.rewards.designed import DEFAULT_DESIGNED_REWARD
+    from study.world.rewards.designed import DEFAULT_DESIGNED_REWARD, reward_key
 
     if name == DEFAULT_DESIGNED_REWARD:
         # The simulator's own reward. "seed" is what this returned when the paper's reward was
         # called that (a name, not a digest: the simulator's code is versioned by the stages'
         # result versions).
         return "seed"
-    return get_designed_reward(name).sha256
+    return reward_key(name)

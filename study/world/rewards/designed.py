@@ -34,9 +34,8 @@ DESIGNED_REWARD_FILE = "designed_reward.json"
 _REWARD = RewardConfig()
 _PROFIT = ProfitConfig()
 
-# The text of the built-in sources is kept exactly as it was: a source's SHA-256 keys the study
-# jobs that trained with it (study.pipeline), so rewording a comment would rerun them. In these
-# texts "the seed's" means the paper's.
+# A built-in reward is keyed by its name and version (``reward_key``), not by its text: its
+# comments can be reworded freely, and a change to what it computes bumps its version.
 
 # R3 and R4 (Eqs. 17-18) as every built-in reward computes them: one text, shared.
 _SAFETY_AND_APPROACH_WEIGHTS = f'''\
@@ -63,7 +62,7 @@ def paper_reward_source(energy_weight: float = _REWARD.energy_weight) -> str:
     return f'''\
 import numpy as np
 
-# The seed's weights (Eqs. 15-18) and the project's normalisations (docs/model.md).
+# The paper's weights (Eqs. 15-18) and the project's normalisations (docs/model.md).
 ENERGY_WEIGHT = {energy_weight!r}
 ENERGY_SCALE_J = {_REWARD.energy_scale_j!r}
 REPAIR_WEIGHT = {_REWARD.repair_weight!r}
@@ -127,6 +126,54 @@ def get_designed_reward(name: str = DEFAULT_DESIGNED_REWARD) -> DesignedReward:
                    f"{', '.join(designed_reward_names())}, or a design-reward output folder")
 
 
+# The version of each built-in reward, and the job key of each version (study.pipeline hashes
+# it into every job that trains or records with the reward). Version 1's key is the SHA-256 of
+# the reward's source as it was when versions began, so that every job trained before keeps its
+# key; a later version's key is its name and number. tests/world/test_designed_reward_versions.py
+# holds each version's rewards on a fixed rollout: change what a reward computes and it fails
+# until the version here is bumped (and the new outputs recorded there).
+BUILT_IN_VERSIONS: dict[str, int] = {}  # filled as the built-ins register, below
+_VERSION_1_KEYS = {
+    "net-profit-steps": "460b85964e618b54e15b3e414f21662661df1eff3a6a53b8591f1ff7cebc07b7",
+    "net-profit-steps-cruise10": "bbf9cbd5a3e1295ff9b13656ade525134d4d2d94f1cd34bd62c843cac4f29c21",
+    "net-profit-steps-cruise20": "f01d178707e6148725dc5b7b8a38d26455d07733e3b2f9d824a7382945d7ba7d",
+    "net-profit-steps-cruise40": "c2a55fce98a75289962f9827ab57f6c55928dbc0444c1247205ee4879f9f1fc9",
+    "net-profit-steps-energy10": "aa0d67c902d005203a7d37c70b3d4bfea770141ed0dcd6006035f5f95a1b28a9",
+    "net-profit-steps-energy15": "d7ae576a549dcaaed77ac58debf9c891e55703e70bce3ac1c5184b618ca929bf",
+    "net-profit-steps-energy20": "7bd7fecc38ae33703ed1d602d8155b114d438b8dcbcb1f5d903f294d3b03a4ba",
+    "net-profit-steps-energy5": "3f0666a8d8563ec0da35abf6b1578f72fe1356ca0760eccad7f5c7203e7922ae",
+    "net-profit-steps-speed10": "66f757dfe358beac6e83ddd3ef6f7a1b8fdab33a85bc234a9d6b67e3039a0d97",
+    "net-profit-steps-speed20": "c274cc8d605f2a838390672a1ea5ddb6678dfd5d4f70e94b0a4b53aa39484ebf",
+    "net-profit-steps-speed40": "84784704153a1b0462e869b2859ca1abfdf79c5977c0f350ea4ec5bc115625b5",
+    "net-profit-steps-speed40-above1.25":
+        "de40adc37e8059ca207f64273f26e923a72bb839e95750abe4512f9201d5bcc8",
+    "net-profit-steps-speed40-above1.5":
+        "647aab8bbe0fb8c9b10aae4ae93081339b5b7656af43b8fc6eaf7768655923fa",
+    "net-profit-steps-speed40-deadline":
+        "24b8f9f357c43d9a66f76d9be9dca8c4c93d4608267fa3b1708da7fedf4e8b7e",
+    "paper-light-energy": "2add53c0b1ed47cfc3130f99d99b9f8469caf00c9bb2a8fdcbcbf4905c4cd159",
+}
+
+
+def reward_key(name: str) -> str:
+    """What a study job's key records of the designed reward ``name``: a built-in's version
+    key, or the SHA-256 of any other reward's source (a design-loop reward: its text is all
+    there is)."""
+    reward = get_designed_reward(name)
+    version = BUILT_IN_VERSIONS.get(name) if reward.trusted else None
+    if version is None:
+        return reward.sha256
+    if version == 1 and name in _VERSION_1_KEYS:
+        return _VERSION_1_KEYS[name]
+    return hashlib.sha256(f"{name} version {version}".encode()).hexdigest()
+
+
+def _built_in(reward: DesignedReward, version: int = 1) -> None:
+    """Register a built-in (project code, trusted) reward at ``version``."""
+    register_designed_reward(reward)
+    BUILT_IN_VERSIONS[reward.name] = version
+
+
 def load_designed_reward(path: Path) -> DesignedReward:
     """Read the reward a design run wrote (its folder, or the JSON file itself). The file's
     SHA-256 of the source is checked; a loaded reward is never trusted."""
@@ -144,7 +191,7 @@ def load_designed_reward(path: Path) -> DesignedReward:
     return reward
 
 
-register_designed_reward(DesignedReward(
+_built_in(DesignedReward(
     name=DEFAULT_DESIGNED_REWARD, source=PAPER_REWARD_SOURCE,
     description="the paper's final reward, Eqs. 15-19: energy, team repair rate (level), "
                 "safety distance, approach to the target",
@@ -157,7 +204,7 @@ register_designed_reward(DesignedReward(
 # (docs/model.md, "Why the expert trains with a lighter energy weight"); the study presets
 # train with this one. Evaluation and Table I keep the simulator's own reward either way.
 LIGHT_ENERGY_REWARD = "paper-light-energy"
-register_designed_reward(DesignedReward(
+_built_in(DesignedReward(
     name=LIGHT_ENERGY_REWARD,
     source=paper_reward_source(energy_weight=_REWARD.energy_weight / 10),
     description="Eqs. 15-19 with the energy weight 0.2 instead of the paper's 2",
@@ -225,7 +272,7 @@ def net_profit_steps_source(omega_per_kj: float = _PROFIT.omega_per_kj,
     return f'''\
 import numpy as np
 
-# Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10); the seed's
+# Eq. 10's prices (docs/model.md), ×10 so that a step's terms are O(0.1-10); the paper's
 # weights of R3 and R4.
 SCALE = 10.0
 DELTA = {_PROFIT.delta!r}  # per unit of team repair rate
@@ -244,7 +291,7 @@ def reward(state):
 
 
 NET_PROFIT_STEPS_SOURCE = net_profit_steps_source()
-register_designed_reward(DesignedReward(
+_built_in(DesignedReward(
     name=NET_PROFIT_STEPS_REWARD,
     source=NET_PROFIT_STEPS_SOURCE,
     description="Eq. 10's net profit paid as it accrues, ×10 (the team's repair-rate gains, "
@@ -259,7 +306,7 @@ register_designed_reward(DesignedReward(
 # of repairs missed by the time limit (docs/experiment-log.md, "Thrift", measures each K).
 THRIFT_FACTORS = (5, 10, 15, 20)
 for _factor in THRIFT_FACTORS:
-    register_designed_reward(DesignedReward(
+    _built_in(DesignedReward(
         name=f"{NET_PROFIT_STEPS_REWARD}-energy{_factor}",
         source=net_profit_steps_source(_PROFIT.omega_per_kj * _factor),
         description=f"{NET_PROFIT_STEPS_REWARD} with energy priced {_factor}× Eq. 10's ω",
@@ -292,7 +339,7 @@ def cruise_step_energy_j(speed_mps: float = CRUISE_SPEED_MPS) -> float:
 def _register_speed_price(factor: int, cruise_mps: float, name: str,
                           deadline: bool = False) -> None:
     repair_s = NodeConfig().repair_time_s if deadline else None
-    register_designed_reward(DesignedReward(
+    _built_in(DesignedReward(
         name=name,
         source=net_profit_steps_source(speed_knee=(cruise_mps,
                                                    round(cruise_step_energy_j(1.0), 4), factor),
@@ -310,7 +357,7 @@ def _register_speed_price(factor: int, cruise_mps: float, name: str,
 # energy of holding a course against the current was priced as speeding is, and the expert
 # drifted again. The speed's still-water energy is J per step per (m/s)³: the energy at 1 m/s.
 for _factor in CRUISE_FACTORS:
-    register_designed_reward(DesignedReward(
+    _built_in(DesignedReward(
         name=f"{NET_PROFIT_STEPS_REWARD}-cruise{_factor}",
         source=net_profit_steps_source(cruise_knee=(CRUISE_SPEED_MPS,
                                                     round(cruise_step_energy_j(), 4), _factor)),
