@@ -294,12 +294,25 @@ def resolved_gail_settings(settings: dict[str, Any]) -> dict[str, Any]:
             "discriminator": config.model_dump(mode="json", exclude=exclude)}
 
 
+WARMUP_WORDS = {"random": "uniform random actions",
+                "greedy": "the scripted greedy controller with noise (a demonstration warm start)"}
+
+
+def expert_report_note(settings: dict[str, Any]) -> str:
+    """The report's sentence on what fills MAISAC's replay buffer before it learns."""
+    warmup = _stage_expert_config("expert", settings).warmup
+    return f"MAISAC's replay buffer starts with {WARMUP_WORDS[warmup]}."
+
+
 def gail_report_note(settings: dict[str, Any]) -> str:
-    """The report's sentence on what GAIL's generators learn from."""
+    """The report's sentence on GAIL's generators: their warm start, what they learn from."""
+    generators, _ = _gail_parts(settings)
+    warmup = _stage_expert_config("gail", generators).warmup
     penalty = resolved_gail_settings(settings)["discriminator"].get("gradient_penalty", 0.0)
     penalised = (f" (each with a gradient penalty, λ = {penalty:g}: Gulrajani et al. 2017, as "
                  "in DAC)" if penalty else "")
-    return f"GAIL's generators learn from their discriminators{penalised}."
+    return (f"GAIL's generators start with {WARMUP_WORDS[warmup]} in their replay buffers and "
+            f"learn from their discriminators{penalised}.")
 
 
 def train_gail(context: StageContext) -> None:
@@ -345,7 +358,8 @@ def _stage(name: str, needs: tuple[str, ...], run: Callable[[StageContext], None
 
 
 _stage("expert", (), train_expert, check_expert_settings, resolved_expert_settings,
-       "MAISAC: independent SAC per AUV in the simulator (the expert)", uses_reward=True)
+       "MAISAC: independent SAC per AUV in the simulator (the expert)", uses_reward=True,
+       report_note=expert_report_note)
 _stage("dataset", ("expert",), collect_dataset, check_dataset_settings,
        resolved_dataset_settings, "roll the expert out into a dataset",
        work=lambda resolved: int(resolved["episodes"]), uses_reward=True)

@@ -10,7 +10,7 @@ from typing import Any
 
 from study.document import Block, Bullets, Heading, Paragraph
 from study.machine import git_commit
-from study.report.inputs import OFFLINE_LEARNERS, ONLINE_LEARNERS, ReportInputs
+from study.report.inputs import OFFLINE_LEARNERS, ReportInputs
 from study.report_protocol import episode_set, episodes_paragraph
 from study.study_runs import StudyRuns
 
@@ -57,19 +57,13 @@ def training_reward_note(config: dict[str, Any]) -> str:
         reward = (f"the designed reward `{name}` — {description} — not the paper's; every "
                   "evaluation and every number in the tables uses the paper's reward "
                   "(Eqs. 15-19)")
-    fill = {"random": "uniform random actions",
-            "greedy": "the scripted greedy controller with noise (a demonstration warm start)"}
     methods = config.get("methods") or ("MAISAC", *OFFLINE_LEARNERS, "GAIL")
-    online = [(stage, m) for m, stage in ONLINE_LEARNERS.items() if m in methods]
-    warmups = [f"{method}'s {fill[config.get('stages', {}).get(stage, {}).get('warmup', 'random')]}"
-               for stage, method in online]
     offline = [m for m in OFFLINE_LEARNERS if m in methods]
     learners = (f" (which {', '.join(offline[:-1])}{' and ' if len(offline) > 1 else ''}"
                 f"{offline[-1]} {'learns' if len(offline) == 1 else 'learn'} from)"
                 if offline else "")
     return (f"Training reward: the MAISAC expert trained with, and its dataset{learners} "
-            f"records, {reward}.{_dataset_note(config)}{_stage_notes(config, methods)} Replay "
-            f"buffers before learning starts: {'; '.join(warmups)}.")
+            f"records, {reward}.{_dataset_note(config)}{_stage_notes(config, methods)}")
 
 
 def _stage_notes(config: dict[str, Any], methods) -> str:

@@ -639,8 +639,9 @@ def test_report_names_the_training_reward_and_the_warm_start():
     designed = _training_reward_note({"reward": "net-profit-steps",
                                       "stages": {"expert": {"warmup": "greedy"}}})
     assert "designed reward `net-profit-steps`" in designed
-    assert "MAISAC's the scripted greedy controller with noise" in designed
-    assert "GAIL's uniform random actions" in designed
+    assert ("MAISAC's replay buffer starts with the scripted greedy controller with noise"
+            in designed)
+    assert "GAIL's generators start with uniform random actions" in designed
     assert "(which MAICQL, BC and IQL learn from)" in designed
     ladder = _training_reward_note({"reward": "paper", "methods": ["MAICQL", "IQL", "MAISAC"]})
     assert "(which MAICQL and IQL learn from)" in ladder and "GAIL" not in ladder
