@@ -80,6 +80,7 @@ MODULES: dict[str, Module] = {
                                       "tests/rl/test_seeds_per_agent.py"), STRICT),
     "study/world/rewards/checks.py": Module(
         ("tests/world/test_reward_checks_spellings.py",
+         "tests/world/test_reward_checks_messages.py",
          "tests/study/test_reward_design.py::test_static_checks_reject_attacks",
          "tests/study/test_reward_design.py::test_a_plain_candidate_passes_the_static_checks"),
         STRICT),
