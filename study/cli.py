@@ -144,7 +144,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         # Not while a study changes its runs (nor writes this report). A lock is for writers:
         # read-only runs (an archive on a read-only mount) need none, no study changes them.
         if manifest.exists() and os.access(study_dir, os.W_OK):
-            with contextlib.suppress(PermissionError, OSError):
+            with contextlib.suppress(OSError):
                 owned.enter_context(hold_folder(study_dir, "--runs"))
         try:
             out_dir = write_report(manifest, Path(args.out) / args.name)

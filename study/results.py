@@ -130,8 +130,9 @@ def _from_runs(manifest_path: Path) -> StudyResults:
         raise ResultsError(f"{manifest_path}: not a study manifest ({_reason(err)})") from None
     study_dir = manifest_path.parent
     job_rows = []
+    known = _known_names()
     for job in jobs:
-        _check_known(manifest_path, job)
+        _check_known(manifest_path, job, *known)
         folder = study_dir / job["folder"]
         if not (folder / "done.json").exists():
             raise ResultsError(f"{folder}: job '{job['label']}' has not finished (run the "
@@ -157,22 +158,28 @@ def _from_runs(manifest_path: Path) -> StudyResults:
     return StudyResults(study_dir, config, _typed(episodes), job_frame, manifest)
 
 
-def _check_known(manifest_path: Path, job: dict[str, Any]) -> None:
-    """``ResultsError`` for a manifest job whose stage or method this project does not know:
-    its files cannot have been written by this code, so nothing of it is trusted."""
+def _known_names() -> tuple[list[str], list[str]]:
+    """The project's stages and methods, read once per manifest."""
     from study.world.registry import method_names, stage_names
 
+    return stage_names(), method_names()
+
+
+def _check_known(manifest_path: Path, job: dict[str, Any], stages: list[str],
+                 methods: list[str]) -> None:
+    """``ResultsError`` for a manifest job whose stage or method this project does not know:
+    its files cannot have been written by this code, so nothing of it is trusted."""
     if not isinstance(job, dict):
         raise ResultsError(f"{manifest_path}: a job entry is not an object ({job!r:.60})")
     stage, method = job.get("stage"), job.get("method")
-    if stage != "evaluate" and stage not in stage_names():
+    if stage != "evaluate" and stage not in stages:
         raise ResultsError(f"{manifest_path}: job '{job.get('label')}' names stage {stage!r}, "
                            f"which this project does not know (its stages: evaluate, "
-                           f"{', '.join(stage_names())})")
-    if stage == "evaluate" and method not in method_names():
+                           f"{', '.join(stages)})")
+    if stage == "evaluate" and method not in methods:
         raise ResultsError(f"{manifest_path}: job '{job.get('label')}' names method "
                            f"{method!r}, which this project does not know (its methods: "
-                           f"{', '.join(method_names())})")
+                           f"{', '.join(methods)})")
 
 
 def _from_report(folder: Path) -> StudyResults:
