@@ -47,9 +47,11 @@ MIXTURES: dict[str, tuple[tuple[str, float], ...]] = {
     "medium-replay": (("medium-replay", 1.0),),
     "medium-expert": (("medium", 0.5), ("expert", 0.5)),
     # The optimiser as the teacher (environment v5: its decisions are scores in the learners'
-    # own action space), alone, with its actions noised, and half with the expert's.
+    # own action space), alone, with its actions noised (the noisy actions stored, or its
+    # clean ones: DART), and half with the expert's.
     "plan": (("plan", 1.0),),
     "plan-noisy": (("plan-noisy", 1.0),),
+    "plan-dart": (("plan-dart", 1.0),),
     "plan-expert": (("plan", 0.5), ("expert", 0.5)),
 }
 MEDIUM_SOURCES = ("medium", "medium-replay")
@@ -66,6 +68,8 @@ MIXTURE_NOTES = {  # for people: what each mixture's episodes are
     "medium-expert": "half medium, half expert",
     "plan": f"the {TEACHER} method (it re-plans from where the AUVs are after each failure)",
     "plan-noisy": f"the {TEACHER} method's actions plus Gaussian noise σ = {NOISE_STD}",
+    "plan-dart": f"the {TEACHER} method's own actions, at the states it reaches with Gaussian "
+                 f"noise σ = {NOISE_STD} on what it does (DART)",
     "plan-expert": f"half the {TEACHER} method's, half the expert's",
 }
 
@@ -96,12 +100,19 @@ class EpsilonRandomPolicy:
 
 class NoisyPolicy:
     """``base``'s actions plus Gaussian noise of standard deviation ``std``, clipped to the
-    action box (its own seeded generator); ``on_reset`` passes through to ``base``."""
+    action box (its own seeded generator); ``on_reset`` passes through to ``base``.
 
-    def __init__(self, base: Policy, std: float, seed: int) -> None:
+    With ``clean_labels`` it also keeps ``base``'s own actions of the step in ``labels``, and
+    ``rollout`` records those instead of the noisy ones it executed: DART's data (Laskey et
+    al., "DART: Noise Injection for Robust Imitation Learning", CoRL 2017), the teacher's
+    decisions at the states off its route that a learner's errors lead to."""
+
+    def __init__(self, base: Policy, std: float, seed: int, clean_labels: bool = False) -> None:
         self.base = base
         self.std = std
         self.rng = np.random.default_rng(seed)
+        self.clean_labels = clean_labels
+        self.labels: np.ndarray | None = None
 
     def on_reset(self, core):
         on_reset = getattr(self.base, "on_reset", None)
@@ -109,6 +120,8 @@ class NoisyPolicy:
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         actions = np.asarray(self.base.act(observations), dtype=float)
+        if self.clean_labels:
+            self.labels = np.clip(actions, -1.0, 1.0)
         return np.clip(actions + self.rng.normal(0.0, self.std, size=actions.shape), -1.0, 1.0)
 
 
@@ -360,14 +373,18 @@ def _source_policy(source: str, models: list, seed: int, config: ScenarioConfig)
             "noise_std": NOISE_STD}
     if source == "random":
         return RandomPolicy(seed, action_size(config)), {}
-    if source in ("plan", "plan-noisy"):
+    if source in ("plan", "plan-noisy", "plan-dart"):
         # Through the registry: the solvers register the method, rl does not import them.
         from study.world.registry import get_method
 
         teacher = get_method(TEACHER).policy(config, seed)
         if source == "plan":
             return teacher, {"teacher": TEACHER}
-        return NoisyPolicy(teacher, NOISE_STD, seed), {"teacher": TEACHER, "noise_std": NOISE_STD}
+        note = {"teacher": TEACHER, "noise_std": NOISE_STD}
+        if source == "plan-noisy":
+            return NoisyPolicy(teacher, NOISE_STD, seed), note
+        return NoisyPolicy(teacher, NOISE_STD, seed, clean_labels=True), {
+            **note, "recorded_actions": "the teacher's own (DART)"}
     raise DatasetError(f"unknown source '{source}'")
 
 

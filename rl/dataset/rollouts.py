@@ -20,7 +20,10 @@ def rollout(config: ScenarioConfig, policy: Policy, seeds: Sequence[int],
     """Run one episode per seed on the batched core (``max_worlds`` at a time) and record it.
 
     ``reward_relabel`` (MAISAC's hook: ``before_step(core)``, then ``(core, out) → rewards``)
-    replaces the recorded rewards by a designed reward's; the reward terms stay built-in."""
+    replaces the recorded rewards by a designed reward's; the reward terms stay built-in.
+    A policy that keeps ``labels`` after each ``act`` (not None: a teacher acting with noise,
+    ``NoisyPolicy(clean_labels=True)``) has those recorded as the actions, not the ones the
+    step executed."""
     chunks = [list(seeds[i:i + max_worlds]) for i in range(0, len(seeds), max_worlds)]
     parts = [_rollout_chunk(config, policy, chunk, reward_relabel) for chunk in chunks]
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -39,7 +42,8 @@ def _rollout_chunk(config: ScenarioConfig, policy: Policy, seeds: list[int],
 
     def record(step: Step) -> None:
         t, live, taken = step.t, step.live, step.out
-        out["actions"][live, t] = step.actions[live]
+        labels = getattr(policy, "labels", None)
+        out["actions"][live, t] = (step.actions if labels is None else labels)[live]
         out["rewards"][live, t] = taken.rewards[live]
         for name, key in zip(REWARD_TERMS, TERM_KEYS, strict=True):
             out[key][live, t] = taken.reward_terms[name][live]

@@ -316,7 +316,7 @@ def scores_expert_run(tmp_path_factory) -> Path:
     return _train_expert(tmp_path_factory.mktemp("scores-expert"), overrides, 160, 1)
 
 
-@pytest.mark.parametrize("mixture", ["plan", "plan-noisy", "plan-expert"])
+@pytest.mark.parametrize("mixture", ["plan", "plan-noisy", "plan-dart", "plan-expert"])
 def test_the_teacher_mixtures_record_the_plan_in_the_learners_action_space(scores_expert_run,
                                                                             mixture):
     from solvers.policy import PlanFollower
@@ -334,3 +334,22 @@ def test_the_teacher_mixtures_record_the_plan_in_the_learners_action_space(score
         np.testing.assert_array_equal(again["actions"], actions)
         # At the start some AUV of each episode scores a node of its route above the rest.
         assert (actions[:, 0, :, 2:].max(axis=-1) > 0).any(axis=-1).all()
+
+
+def test_dart_records_the_teachers_clean_actions_at_the_states_its_noise_reaches(
+        scores_expert_run):
+    """plan-dart and plan-noisy fly the same noisy episodes (the same noise generator): the
+    same states, but plan-dart stores what the plan itself would do there."""
+    dart = collect(scores_expert_run, episodes=2, mixture="plan-dart", seed=0).arrays
+    noisy = collect(scores_expert_run, episodes=2, mixture="plan-noisy", seed=0).arrays
+    plan = collect(scores_expert_run, episodes=2, mixture="plan", seed=0).arrays
+    np.testing.assert_array_equal(dart["observations"], noisy["observations"])
+    np.testing.assert_array_equal(dart["rewards"], noisy["rewards"])
+    valid = np.arange(dart["actions"].shape[1])[None, :] < dart["lengths"][:, None]
+    # From the same reset state the labels are the clean plan's first actions ...
+    np.testing.assert_array_equal(dart["actions"][:, 0], plan["actions"][:, 0])
+    # ... and the executed (stored by plan-noisy) ones are those plus clipped noise.
+    difference = np.abs(noisy["actions"] - dart["actions"])[valid]
+    assert difference.max() > 0.05 and (np.abs(dart["actions"][valid]) <= 1.0).all()
+    # Off the plan's own route: the noise took the episodes elsewhere.
+    assert not np.array_equal(dart["observations"][:, 5], plan["observations"][:, 5])

@@ -74,7 +74,8 @@ def test_presets_load_and_validate():
     # the ladder's committed report; it is the `expert` rung without SAC's sampling) and the
     # plan's (a teacher of environment v5, where the scores pick the targets).
     assert set(MIXTURES) - set(ladder.mixtures) == {"expert-deterministic", "plan",
-                                                    "plan-noisy", "plan-expert"}
+                                                    "plan-noisy", "plan-dart",
+                                                    "plan-expert"}
     assert len(ladder.seeds) >= 3
     assert {"MAICQL", "BC", "IQL"} <= set(ladder.methods)
     assert set(ladder.scenarios) == {"calm", "turbulent"}
