@@ -67,6 +67,11 @@ def methods(module: str, cls: str | None, *names: str) -> tuple[str, ...]:
     return tuple(f"{prefix}{name}__mutmut_*" for name in names)
 
 
+def node_ids(test_file: str, *names: str) -> tuple[str, ...]:
+    """Pytest node ids of the named tests of one file."""
+    return tuple(f"{test_file}::{name}" for name in names)
+
+
 # module (a path, or a glob of several: mutmut's only_mutate) → its row. Of the learners, their
 # losses are under test (the issue's "the learners' losses"): the update and what it calls.
 MODULES: dict[str, Module] = {
@@ -84,6 +89,49 @@ MODULES: dict[str, Module] = {
          "tests/study/test_reward_design.py::test_static_checks_reject_attacks",
          "tests/study/test_reward_design.py::test_a_plain_candidate_passes_the_static_checks"),
         STRICT),
+    # The world's Python side (its numba kernels are decorated, so mutmut leaves them to the
+    # tests with worked-out values): the core's layout, actions and stepping, the allocators.
+    "study/world/core.py": Module(("tests/world/test_core.py", "tests/world/test_env_api.py",
+                                   "tests/world/test_layout_card.py",
+                                   "tests/world/test_score_assignment.py",
+                                   "tests/world/test_net_profit_by_hand.py"), LOOSE),
+    "study/world/allocation.py": Module(("tests/world/test_allocation.py",
+                                         "tests/world/test_score_assignment.py"), LOOSE),
+    "study/world/rewards/sandbox.py": Module(node_ids(
+        "tests/study/test_reward_design.py",
+        "test_the_sandbox_computes_rewards_of_good_code",
+        "test_the_sandbox_environment_is_empty_even_for_code_that_reads_it",
+        "test_the_sandbox_contains_attacks", "test_an_infinite_loop_is_killed_by_the_wall_clock",
+        "test_an_infinite_loop_is_killed_by_the_cpu_limit",
+        "test_a_failed_sandbox_is_not_asked_again"), LOOSE),
+    # The study's job keys (a key that misses a setting reuses a stale result) and the
+    # checksums that refuse a finished job's changed outputs.
+    "study/pipeline/jobs.py": Module((*node_ids(
+        "tests/study/test_pipeline.py",
+        "test_graph_has_one_job_per_stage_and_method_and_upstream_first",
+        "test_the_ladder_repeats_the_data_stages_per_mixture_and_nothing_else",
+        "test_changing_one_stage_changes_only_its_keys_and_downstream",
+        "test_a_changed_default_changes_the_keys_of_the_jobs_that_read_it_and_only_them",
+        "test_the_medium_target_is_in_the_keys_of_the_mixtures_that_use_it_only",
+        "test_a_reward_scale_left_out_keys_maicql_and_bc_as_scale_1_and_iql_as_derived",
+        "test_a_result_version_changes_the_keys_of_its_jobs_and_downstream",
+        "test_a_changed_scenario_default_changes_every_key_of_that_scenario",
+        "test_later_auv_options_are_in_the_keys_and_their_unchanged_defaults_are_not",
+        "test_the_learned_assignments_options_are_keyed_only_when_used",
+        "test_only_the_first_seed_records",
+        "test_gails_discriminator_settings_are_in_its_key_and_checked",
+        "test_the_warmup_cruise_is_in_an_experts_key_only_where_it_changes_the_run"),
+        "tests/study/test_job_keys.py"), LOOSE,
+        methods("study.pipeline.jobs", None, "_digest", "_data_stages", "build_jobs",
+                "_stage_job", "_evaluation_job", "_keyed_job", "_input_keys",
+                "_designed_reward_digest")
+        + methods("study.pipeline.jobs", "_Cell", "single_mixture", "mixtures", "upstream")),
+    "study/pipeline/running.py": Module(("tests/study/test_output_checksums.py",), LOOSE,
+                                        methods("study.pipeline.running", None,
+                                                "changed_output")),
+    "study/world/io.py": Module(("tests/study/test_output_checksums.py",), LOOSE,
+                                methods("study.world.io", None, "file_sha256",
+                                        "folder_checksums")),
     "study/stats.py": Module(("tests/study/test_stats.py", "tests/study/test_power.py",
                               "tests/study/test_report_paired.py",
                               "tests/study/test_report_improvement.py"), STRICT),

@@ -123,3 +123,47 @@ def test_environment_runs_with_the_exact_allocator():
         assert done.all()
         repaired[name] = core.repaired.sum(axis=1)
     np.testing.assert_array_equal(repaired["exact"], repaired["greedy"])
+
+
+def test_exact_assigns_every_auv_it_can_before_it_weighs_priorities():
+    """Eqs. 12-13 first, Eq. 11 second: a chain where the only matching of all five AUVs uses
+    five pairs of priority −L, and shifting every AUV one node along would score 0 on four
+    pairs but leave the fifth AUV on an infeasible node. The infeasible pair's penalty must
+    outweigh 5·L, however large L is."""
+    large = 1e7
+    priority = np.zeros((1, 5, 5))
+    feasible = np.zeros_like(priority, dtype=bool)
+    for i in range(5):
+        priority[0, i, i], feasible[0, i, i] = -large, True
+        if i < 4:
+            feasible[0, i, i + 1] = True
+    targets = exact_allocation(priority, feasible)
+    assert targets.dtype == np.int64
+    assert targets[0].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_exact_drops_the_infeasible_pair_a_full_assignment_would_need():
+    """AUVs 0 and 1 can reach only node 0, AUV 2 nodes 1 and 2: at most two feasible pairs,
+    so one of AUVs 0 and 1 gets no target rather than an infeasible node."""
+    priority = np.array([[[5.0, 1.0, 1.0], [4.0, 1.0, 1.0], [0.0, 2.0, 3.0]]])
+    feasible = np.array([[[True, False, False], [True, False, False], [False, True, True]]])
+    targets = exact_allocation(priority, feasible)
+    assert targets[0].tolist() == [0, NO_TARGET, 2]
+    greedy = greedy_allocation(priority, feasible)
+    assert greedy.dtype == np.int64 and greedy[0].tolist() == [0, NO_TARGET, 2]
+
+
+def test_a_registered_allocator_is_the_one_a_world_gets():
+    from study.world import allocation
+
+    def first_feasible(priority: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+        return np.where(feasible.any(axis=2), feasible.argmax(axis=2), NO_TARGET)
+
+    allocation.register_allocator("first-feasible (test)", first_feasible)
+    try:
+        assert get_allocator("first-feasible (test)") is first_feasible
+        assert "first-feasible (test)" in allocation.allocator_names()
+    finally:
+        del allocation._ALLOCATORS["first-feasible (test)"]
+    with pytest.raises(KeyError):
+        get_allocator("first-feasible (test)")
