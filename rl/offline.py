@@ -37,7 +37,7 @@ from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from rl.bc import BC, BCConfig
 from rl.config import (
@@ -303,8 +303,9 @@ class OfflineConfig(ConfigModel):
                                       "checkpoints")
     reward_scale: Number | None = Field(
         None, gt=0, description="rewards × this as the learner sees them (evaluations keep the "
-        "true rewards); none: derived from the dataset, 1 / max |r| for IQL and 1 for MAICQL "
-        "and BC (the run's config.json records it under source)")
+        "true rewards); none (or \"derived\", which a study file can write): derived from the "
+        "dataset, 1 / max |r| for IQL and 1 for MAICQL and BC (the run's config.json records "
+        "it under source)")
     cql_weight: Number = field_of(MAICQLConfig, "cql_weight")
     actor_lr: Number = field_of(MAICQLConfig, "actor_lr")
     cql_target_gap: Number | None = field_of(MAICQLConfig, "cql_target_gap")
@@ -314,6 +315,13 @@ class OfflineConfig(ConfigModel):
     device: Device = device_field()
     source: dict[str, Any] = Field(default_factory=dict, description="what was trained on "
                                    "and evaluated in, for the record")
+
+    @field_validator("reward_scale", mode="before")
+    @classmethod
+    def _derived_is_none(cls, value: Any) -> Any:
+        # TOML has no null: a study based on a preset that gives a scale writes "derived" to
+        # ask for the default again (the same resolved setting, so the same job keys).
+        return None if value == "derived" else value
 
 
 # The learners whose defaults depend on the rewards' units, and so get a data-derived scale

@@ -91,10 +91,17 @@ MODULES: dict[str, Module] = {
         STRICT),
     # The world's Python side (its numba kernels are decorated, so mutmut leaves them to the
     # tests with worked-out values): the core's layout, actions and stepping, the allocators.
-    "study/world/core.py": Module(("tests/world/test_core.py", "tests/world/test_env_api.py",
-                                   "tests/world/test_layout_card.py",
-                                   "tests/world/test_score_assignment.py",
-                                   "tests/world/test_net_profit_by_hand.py"), LOOSE),
+    # Not the layout's builders (_build_layout, _offset): they run once, at import, before
+    # any test can select a mutant; test_layout_card checks the layout they build.
+    "study/world/core.py": Module(
+        ("tests/world/test_core_reset_and_actions.py", "tests/world/test_core.py",
+         "tests/world/test_env_api.py", "tests/world/test_layout_card.py",
+         "tests/world/test_score_assignment.py", "tests/world/test_net_profit_by_hand.py"),
+        LOOSE,
+        methods("study.world.core", None, "candidate_count", "action_size", "spaces_mismatch",
+                "_read", "params_of", "action_for")
+        + methods("study.world.core", "ObservationLayout", "*")
+        + methods("study.world.core", "NodeRepairCore", "*")),
     "study/world/allocation.py": Module(("tests/world/test_allocation.py",
                                          "tests/world/test_score_assignment.py"), LOOSE),
     "study/world/rewards/sandbox.py": Module(node_ids(

@@ -338,6 +338,23 @@ def test_a_reward_scale_left_out_keys_maicql_and_bc_as_scale_1_and_iql_as_derive
     for stage, same in (("maicql", True), ("bc", True), ("iql", False)):
         resolve = registry.get_stage(stage).resolve_settings
         assert (resolve({"steps": 40}) == resolve({"steps": 40, "reward_scale": 1.0})) is same
+        # "derived" (what a study file based on a preset with a scale writes) is left out.
+        assert resolve({"steps": 40, "reward_scale": "derived"}) == resolve({"steps": 40})
+
+
+def test_a_based_study_can_ask_for_the_derived_reward_scale_again(tmp_path):
+    study = tmp_path / "derived.toml"
+    study.write_text('base = "quick"\nname = "derived"\n'
+                     '[stages.iql]\nreward_scale = "derived"\n', encoding="utf-8")
+    config = load_study(str(study))
+    assert load_study("quick").stages["iql"]["reward_scale"] == 0.01
+    iql = [job for job in build_jobs(config, tmp_path) if job.stage == "iql"]
+    assert iql and all(job.spec["settings"]["reward_scale"] is None for job in iql)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('base = "quick"\nname = "bad"\n[stages.iql]\nreward_scale = "derive"\n',
+                   encoding="utf-8")
+    with pytest.raises(ConfigError, match="reward_scale"):
+        load_study(str(bad))
 
 
 def test_a_result_version_changes_the_keys_of_its_jobs_and_downstream(tmp_path, monkeypatch):
