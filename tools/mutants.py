@@ -104,13 +104,13 @@ MODULES: dict[str, Module] = {
         + methods("study.world.core", "NodeRepairCore", "*")),
     "study/world/allocation.py": Module(("tests/world/test_allocation.py",
                                          "tests/world/test_score_assignment.py"), LOOSE),
-    "study/world/rewards/sandbox.py": Module(node_ids(
+    "study/world/rewards/sandbox.py": Module(("tests/world/test_sandbox_protocol.py", *node_ids(
         "tests/study/test_reward_design.py",
         "test_the_sandbox_computes_rewards_of_good_code",
         "test_the_sandbox_environment_is_empty_even_for_code_that_reads_it",
         "test_the_sandbox_contains_attacks", "test_an_infinite_loop_is_killed_by_the_wall_clock",
         "test_an_infinite_loop_is_killed_by_the_cpu_limit",
-        "test_a_failed_sandbox_is_not_asked_again"), LOOSE),
+        "test_a_failed_sandbox_is_not_asked_again")), LOOSE),
     # The study's job keys (a key that misses a setting reuses a stale result) and the
     # checksums that refuse a finished job's changed outputs.
     "study/pipeline/jobs.py": Module((*node_ids(

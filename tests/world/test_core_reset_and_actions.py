@@ -28,10 +28,11 @@ from study.world.policies import GreedyController
 def test_a_reset_draws_the_world_in_the_order_of_its_contract():
     """Node positions, backlogs, arrival rates, severities, the damaged nodes, the failure
     times, the AUVs' positions: one generator per world, in that order (core.reset_worlds)."""
-    config = load_scenario("calm", **{"nodes.failure_rate_per_s": 1e-3})
+    config = load_scenario("calm", **{"nodes.failure_rate_per_s": 1e-3, "dt_s": 2.0,
+                                      "max_steps": 300})
     nodes, M, N = config.nodes, config.n_nodes, config.n_auvs
     region = np.array([config.width_m, config.height_m])
-    horizon = config.max_steps * config.dt_s  # 1000 steps of 1 s
+    horizon = config.max_steps * config.dt_s  # 300 steps of 2 s
     core = NodeRepairCore(config, 2)
     core.reset([11, 12])
     for world, seed in enumerate([11, 12]):
@@ -176,7 +177,8 @@ def test_action_for_in_the_polar_world_frame_by_hand():
 
 def test_action_for_in_the_target_frame_by_hand():
     config = _config("cartesian", "target")
-    with pytest.raises(ValueError, match="action_frame = 'target': action_for needs the frame"):
+    needs_frame = r"^auv\.action_frame = 'target': action_for needs the frame$"
+    with pytest.raises(ValueError, match=needs_frame):
         action_for(config, 0.8, np.array([1.0, 0.0]))
     east = np.array([1.0, 0.0])
     # Target due north: east is 90° to its right, (0, −1) in the frame.
