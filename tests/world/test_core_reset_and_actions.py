@@ -227,3 +227,26 @@ def test_spaces_mismatch_names_what_is_wrong_in_one_line():
         f"actions of size {MOTION_SIZE + 3}, the node-repair world's are of size "
         f"{MOTION_SIZE + 2} (with observations of size {base + 2 * CANDIDATE_SIZE}: "
         f"2 candidates)")
+
+
+def test_the_fused_greedy_step_flies_as_the_allocator_called_from_python():
+    """The step runs the greedy allocator compiled into its kernel; any other allocator is
+    called from Python. The greedy one called from Python (a wrapper, so not the fused path)
+    gives the same episodes."""
+    from study.world.allocation import greedy_allocation
+
+    config = load_scenario("turbulent", **{"nodes.failure_rate_per_s": 2e-3})
+    fused, called = NodeRepairCore(config, 3), NodeRepairCore(config, 3)
+    called.allocate = lambda priority, feasible: greedy_allocation(priority, feasible)
+    observations = [core.reset([5, 6, 7]) for core in (fused, called)]
+    controllers = [GreedyController(config), GreedyController(config)]
+    retargets = 0
+    for _ in range(300):
+        before = fused.target.copy()
+        for i, core in enumerate((fused, called)):
+            observations[i] = core.step(controllers[i].act(observations[i])).observations
+        np.testing.assert_array_equal(fused.target, called.target)
+        np.testing.assert_array_equal(fused.position, called.position)
+        retargets += int((fused.target != before).sum())
+    np.testing.assert_array_equal(observations[0], observations[1])
+    assert retargets > 10  # the allocations did change along the way
