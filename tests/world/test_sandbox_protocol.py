@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import signal
+import struct
 
 import numpy as np
 import pytest
@@ -18,31 +19,33 @@ from study.world.rewards.sandbox import HEADER_BYTES, SandboxedReward, SandboxEr
 
 FAST = SandboxLimits(call_timeout_s=5.0, cpu_s=20.0, memory_mb=256)
 
-# The fake worker: answers start and load, then does what EVAL says for each eval request.
+# The fake worker: does what START, LOAD and EVAL say for each request of the protocol.
 FAKE = '''
-import json, math, os, signal, sys
+import json, math, os, signal, struct, sys, time
 read, write = sys.stdin.buffer, sys.stdout.buffer
 def reply(header, payload=b""):
     write.write(json.dumps(header).encode() + b"\\n" + payload)
     write.flush()
-LOAD = {load!r}
-EVAL = {evaluate!r}
+START, LOAD, EVAL = {start!r}, {load!r}, {evaluate!r}
 while True:
     line = read.readline()
     if not line:
         break
     request = json.loads(line)
     if request["op"] == "start":
-        reply({{"ok": True}})
+        exec(START)
     elif request["op"] == "load":
         exec(LOAD)
-    else:
+    elif request["op"] == "eval":
         size = sum(8 * math.prod(shape) for _, shape in request["fields"])
-        read.read(size)
+        data = read.read(size)
         expect = request["expect"]
         rewards = b"\\0" * (8 * math.prod(expect))
         exec(EVAL)
+    else:
+        reply({{"ok": False, "error": "unknown op " + request["op"]}})
 '''
+OK_START = 'reply({"ok": True})'
 OK_LOAD = 'reply({"ok": True, "stdout": "loaded"})'
 
 
@@ -50,9 +53,10 @@ def _state(steps: int = 3, auvs: int = 2) -> dict[str, np.ndarray]:
     return {"energy_j": np.ones((steps, auvs)), "repaired": np.zeros((steps, auvs))}
 
 
-def _fake(monkeypatch, tmp_path, evaluate: str, load: str = OK_LOAD) -> None:
+def _fake(monkeypatch, tmp_path, evaluate: str, load: str = OK_LOAD,
+          start: str = OK_START) -> None:
     script = tmp_path / "fake_worker.py"
-    script.write_text(FAKE.format(load=load, evaluate=evaluate), encoding="utf-8")
+    script.write_text(FAKE.format(start=start, load=load, evaluate=evaluate), encoding="utf-8")
     monkeypatch.setattr(sandbox, "WORKER", script)
 
 
@@ -144,3 +148,141 @@ def test_closing_stops_the_worker_and_removes_its_folder(monkeypatch, tmp_path):
     with SandboxedReward("ignored", FAST) as reward:
         process = reward._proc
     assert process.poll() is not None
+
+
+def test_the_worker_starts_alone_in_an_empty_folder_with_nothing_inherited(monkeypatch,
+                                                                           tmp_path):
+    """What the worker finds (reported back by the fake as its stdout): an environment with
+    nothing of the parent's, an empty working folder of its own, only the three standard
+    descriptors, stderr on /dev/null, and a session of its own."""
+    import json
+    import os
+
+    monkeypatch.setenv("REWARD_SANDBOX_TEST_SECRET", "hunter2")
+    leaked_read, leaked_write = os.pipe()
+    os.set_inheritable(leaked_write, True)  # one the parent would pass on if it did not close
+    try:
+        _fake(monkeypatch, tmp_path, "pass", load=(
+            'reply({"ok": True, "stdout": json.dumps({"env": dict(os.environ), '
+            '"cwd": os.getcwd(), "files": os.listdir("."), '
+            '"fds": sorted(int(fd) for fd in os.listdir("/proc/self/fd")), '
+            '"stderr": os.readlink("/proc/self/fd/2"), '
+            '"session": os.getsid(0) == os.getpid()})})'))
+        with SandboxedReward("ignored", FAST) as reward:
+            seen = json.loads(reward.last_stdout)
+            folder = reward._workdir
+    finally:
+        os.close(leaked_read)
+        os.close(leaked_write)
+    assert set(seen["env"]) <= {"LC_CTYPE"}  # Python's locale coercion may add this one
+    assert seen["cwd"] == str(folder) and folder.name.startswith("reward-sandbox-")
+    assert seen["files"] == []
+    # The three standard descriptors, and the one listdir held open while it listed them.
+    assert seen["fds"][:3] == [0, 1, 2] and len(seen["fds"]) <= 4
+    assert seen["stderr"] == "/dev/null" and seen["session"] is True
+
+
+def test_a_refusal_at_start_names_the_stage(monkeypatch, tmp_path):
+    _fake(monkeypatch, tmp_path, "pass", start='reply({"ok": False, "error": "no limits"})')
+    with pytest.raises(SandboxError, match=r"^start: no limits$"):
+        SandboxedReward("ignored", FAST)
+
+
+def test_large_batches_cross_the_pipes_whole_both_ways(monkeypatch, tmp_path):
+    """A batch of 50,000 × 4 transitions (1.6 MB each way, many pipe buffers): every byte
+    written, and the reply read in chunks, here the doubled fields sent in as the rewards."""
+    _fake(monkeypatch, tmp_path, 'values = struct.unpack("<%dd" % (len(data) // 8), data); '
+                                 'half = len(values) // 2; '
+                                 'reply({"ok": True, "shape": expect}, struct.pack('
+                                 '"<%dd" % half, *(2 * v for v in values[:half])))')
+    steps, auvs = 50_000, 4
+    energy = np.arange(steps * auvs, dtype=float).reshape(steps, auvs)
+    with SandboxedReward("ignored", FAST) as reward:
+        out = reward({"energy_j": energy, "repaired": np.zeros((steps, auvs))})
+    np.testing.assert_array_equal(out, 2 * energy)
+    assert reward.last_stdout == ""  # a reply without stdout leaves none
+
+
+def test_the_fields_are_sent_as_little_endian_float64_whatever_their_type(monkeypatch,
+                                                                          tmp_path):
+    _fake(monkeypatch, tmp_path, 'reply({"ok": True, "shape": expect}, data[:len(rewards)])')
+    with SandboxedReward("ignored", FAST) as reward:
+        as_ints = reward({"energy_j": np.array([[1, 2], [3, 4]], dtype=np.int32),
+                          "repaired": np.zeros((2, 2), dtype=np.float32)})
+    np.testing.assert_array_equal(as_ints, [[1.0, 2.0], [3.0, 4.0]])
+    assert as_ints.dtype == np.float64
+
+
+def test_reward_bytes_that_look_like_newlines_are_data(monkeypatch, tmp_path):
+    newline_float = struct.unpack("<d", b"\n" * 8)[0]  # every byte 0x0A, and finite
+    _fake(monkeypatch, tmp_path, 'reply({"ok": True, "shape": expect}, b"\\n" * len(rewards))')
+    with SandboxedReward("ignored", FAST) as reward:
+        np.testing.assert_array_equal(reward(_state()), np.full((3, 2), newline_float))
+
+
+def test_a_header_of_exactly_the_cap_is_read(monkeypatch, tmp_path):
+    # {"ok": true, "shape": [3, 2], "pad": "xxx…"}: padded to HEADER_BYTES exactly.
+    _fake(monkeypatch, tmp_path, 'head = {"ok": True, "shape": expect, "pad": ""}; '
+                                 'head["pad"] = "x" * (HEADER - len(json.dumps(head))); '
+                                 'assert len(json.dumps(head)) == HEADER; reply(head, rewards)'
+          .replace("HEADER", str(HEADER_BYTES)))
+    with SandboxedReward("ignored", FAST) as reward:
+        np.testing.assert_array_equal(reward(_state()), np.zeros((3, 2)))
+
+
+def test_the_first_non_finite_reward_is_named(monkeypatch, tmp_path):
+    _fake(monkeypatch, tmp_path, 'reply({"ok": True, "shape": expect}, struct.pack("<6d", '
+                                 '0.0, 1.0, 2.0, float("inf"), 4.0, float("nan")))')
+    reward = SandboxedReward("ignored", FAST)
+    with pytest.raises(SandboxError) as err:
+        reward(_state())
+    assert str(err.value) == "reward is not finite (inf) at transition 1, AUV 1; 2 of 6 values"
+
+
+def test_a_worker_that_stops_reading_cannot_hold_the_parent_past_the_wall_clock(
+        monkeypatch, tmp_path):
+    _fake(monkeypatch, tmp_path, "pass", load=f"{OK_LOAD}; time.sleep(60)")
+    reward = SandboxedReward("ignored", SandboxLimits(call_timeout_s=0.5, cpu_s=20.0))
+    with pytest.raises(SandboxError, match=r"^timed out after 0\.5 s of wall clock \(killed\)$"):
+        reward(_state(200_000, 2))  # 3.2 MB: far more than a pipe holds
+
+
+def test_a_worker_gone_before_the_request_is_named(monkeypatch, tmp_path):
+    _fake(monkeypatch, tmp_path, "pass", load=f"{OK_LOAD}; sys.exit(4)")
+    reward = SandboxedReward("ignored", FAST)
+    reward._proc.wait(timeout=10)  # it has exited: the request meets a closed pipe
+    with pytest.raises(SandboxError, match=r"^the worker exited with status 4$"):
+        reward(_state(200_000, 2))
+
+
+def test_a_worker_that_closes_its_output_but_lives_on_is_killed(monkeypatch, tmp_path):
+    _fake(monkeypatch, tmp_path, "write.close(); os.close(1); time.sleep(60)")
+    reward = SandboxedReward("ignored", FAST)
+    process = reward._proc
+    with pytest.raises(SandboxError, match=r"^the worker stopped answering \(killed\)$"):
+        reward(_state())
+    assert process.poll() is not None
+
+
+def test_a_sandbox_dropped_without_closing_stops_its_worker(monkeypatch, tmp_path):
+    import gc
+
+    _fake(monkeypatch, tmp_path, "pass")
+    reward = SandboxedReward("ignored", FAST)
+    process, folder = reward._proc, reward._workdir
+    del reward
+    gc.collect()
+    assert process.poll() is not None and not folder.exists()
+
+
+def test_trusted_code_runs_in_this_process():
+    from study.world.rewards.sandbox import run_trusted
+
+    reward = run_trusted("import numpy as np\nSCALE = 3.0\n"
+                         "def reward(state):\n    return SCALE * state['energy_j']\n")
+    np.testing.assert_array_equal(reward({"energy_j": np.ones((2, 2))}), np.full((2, 2), 3.0))
+    with pytest.raises(KeyError):
+        run_trusted("def not_reward(state):\n    return 0\n")
+    with pytest.raises(SyntaxError) as err:
+        run_trusted("def reward(state)\n    return 0\n")
+    assert err.value.filename == "<designed reward>"

@@ -177,9 +177,8 @@ class SandboxedReward:
             if len(self._buffer) > HEADER_BYTES:
                 raise SandboxError(f"the worker's reply header exceeds {HEADER_BYTES} bytes")
             self._fill(HEADER_BYTES + 1 - len(self._buffer), deadline)
+        # The buffer never holds more than HEADER_BYTES + 1 bytes here, so the line fits.
         line, self._buffer = self._buffer.split(b"\n", 1)
-        if len(line) > HEADER_BYTES:
-            raise SandboxError(f"the worker's reply header exceeds {HEADER_BYTES} bytes")
         try:
             header = json.loads(line)
         except ValueError:
