@@ -241,7 +241,9 @@ def test_the_first_non_finite_reward_is_named(monkeypatch, tmp_path):
 
 def test_a_worker_that_stops_reading_cannot_hold_the_parent_past_the_wall_clock(
         monkeypatch, tmp_path):
-    _fake(monkeypatch, tmp_path, "pass", load=f"{OK_LOAD}; time.sleep(60)")
+    # It sleeps for an hour: were the parent's writes blocking, or its waits without a limit,
+    # the call would hang with it.
+    _fake(monkeypatch, tmp_path, "pass", load=f"{OK_LOAD}; time.sleep(3600)")
     reward = SandboxedReward("ignored", SandboxLimits(call_timeout_s=0.5, cpu_s=20.0))
     with pytest.raises(SandboxError, match=r"^timed out after 0\.5 s of wall clock \(killed\)$"):
         reward(_state(200_000, 2))  # 3.2 MB: far more than a pipe holds
