@@ -4,6 +4,10 @@ HiGHS prints a copyright banner to file descriptor 1 the first time a process cr
 whatever the options say; on ``python -m solvers assign --json`` that would corrupt the JSON.
 The banner is written by C code, so ``sys.stdout`` redirection does not catch it: the file
 descriptor itself is pointed at /dev/null for the duration of the solve.
+
+HiGHS runs branch and bound on a process-wide pool of worker threads. A forked child (a
+process pool's worker, mutmut's run of a mutant) inherits the pool's bookkeeping but not its
+threads, and its first MILP waits for them for ever; so each child starts a pool of its own.
 """
 
 from __future__ import annotations
@@ -17,6 +21,15 @@ from collections.abc import Iterator
 from typing import Any
 
 _LOCK = threading.Lock()  # the descriptor swap is process-wide
+
+
+def _fresh_scheduler_in_child() -> None:
+    highspy = sys.modules.get("highspy")  # not imported: no pool to replace
+    if highspy is not None:
+        highspy.Highs.resetGlobalScheduler(False)  # False: the parent's threads are not here
+
+
+os.register_at_fork(after_in_child=_fresh_scheduler_in_child)
 
 
 @contextlib.contextmanager

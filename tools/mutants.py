@@ -142,21 +142,27 @@ MODULES: dict[str, Module] = {
     "study/stats.py": Module(("tests/study/test_stats.py", "tests/study/test_power.py",
                               "tests/study/test_report_paired.py",
                               "tests/study/test_report_improvement.py"), STRICT),
-    "study/report/*.py": Module(("tests/study/test_report_rankings.py",
-                                 "tests/study/test_report_paired.py",
-                                 "tests/study/test_report_improvement.py",
-                                 "tests/study/test_findings.py", "tests/study/test_gap.py"),
-                                LOOSE),
-    "study/report_protocol.py": Module(("tests/study/test_gap.py",
-                                        "tests/study/test_findings.py"), LOOSE),
+    # The report's verdicts: Table I's ordering, the episode-paired "who is ahead", and the
+    # generated claims (the strongest controller, the share of its gap to the plan, the
+    # findings' sentences). Not the tables' and pictures' layout.
+    "study/report/comparisons.py": Module(("tests/study/test_report_improvement.py",), LOOSE,
+                                          methods("study.report.comparisons", None,
+                                                  "ordering_verdict", "ordering_note")),
+    "study/paired.py": Module(("tests/study/test_report_paired.py",), LOOSE),
+    "study/report_protocol.py": Module(("tests/study/test_gap.py", "tests/study/test_findings.py"),
+                                       LOOSE,
+                                       methods("study.report_protocol", None,
+                                               "strongest_controller", "gap_share", "findings")),
     "solvers/assignment.py": Module(("tests/solvers/test_assignment.py",), LOOSE),
     "rl/maicql.py": Module(
-        ("tests/rl/test_maicql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+        ("tests/rl/test_maicql.py", "tests/rl/test_losses_by_hand.py",
+         "tests/rl/test_seeds_per_agent.py"), LOOSE,
         methods("rl.maicql", "MAICQL", "update", "_critic_loss", "_bellman_target",
                 "_conservative_gaps", "_conservative_penalty", "_update_alpha_prime",
                 "_policy_loss", "_temperature_loss", "_update_targets", "_normal", "_uniform",
                 "_sample_repeated")),
-    "rl/iql.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+    "rl/iql.py": Module(("tests/rl/test_iql.py", "tests/rl/test_losses_by_hand.py",
+                         "tests/rl/test_seeds_per_agent.py"), LOOSE,
                         methods("rl.iql", None, "expectile_loss", "advantage_weights")
                         + methods("rl.iql", "IQL", "update")),
     "rl/bc.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
@@ -164,7 +170,8 @@ MODULES: dict[str, Module] = {
     "rl/gail.py": Module(
         ("tests/rl/test_gail.py::test_discriminator_separates_expert_from_generator_data",
          "tests/rl/test_gail.py::test_the_gradient_penalty_is_the_input_gradients_distance_"
-         "from_norm_one", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+         "from_norm_one", "tests/rl/test_losses_by_hand.py",
+         "tests/rl/test_seeds_per_agent.py"), LOOSE,
         methods("rl.gail", "Discriminator", "logits", "agent_reward", "update", "_penalty")),
 }
 

@@ -1,6 +1,8 @@
 """The assignment solvers against scipy, against the OR-Library optima, and on bad input."""
 
 import csv
+import multiprocessing
+import os
 import zlib
 from pathlib import Path
 
@@ -142,3 +144,26 @@ def test_solver_allocators_drive_the_world_like_the_exact_one(allocator):
             trace.append(core.target.copy())
         targets[name] = np.stack(trace)
     np.testing.assert_array_equal(targets[allocator], targets["exact"])
+
+
+def _solve_milp_and_exit() -> None:
+    profit = np.random.default_rng(1).random((4, 5))
+    result = solve_assignment(profit, np.ones((4, 5), dtype=bool), method="cvxpy-milp")
+    os._exit(0 if result.status == "optimal" else 1)
+
+
+def test_a_forked_child_solves_a_milp_after_its_parent_did():
+    """HiGHS's MILP pool does not survive a fork; without the child's own pool its first
+    MILP waits for ever (solvers/highs.py)."""
+    profit = np.random.default_rng(0).random((4, 5))
+    assert solve_assignment(profit, np.ones((4, 5), dtype=bool),
+                            method="cvxpy-milp").status == "optimal"
+    child = multiprocessing.get_context("fork").Process(target=_solve_milp_and_exit)
+    child.start()
+    child.join(timeout=60)
+    hung = child.is_alive()
+    if hung:
+        child.kill()
+        child.join()
+    assert not hung, "the forked child's MILP hung"
+    assert child.exitcode == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pandas as pd
@@ -106,3 +107,40 @@ def test_less_energy_is_better_and_a_reversed_ordering_is_said():
     note = ordering_note({"energy_kj": energy}, "calm")
     assert "by energy, less is better (Table I's column) it **is contradicted**" in note
     assert note.endswith("Reversed against the paper here: BC over MAICQL by energy.")
+
+
+def test_an_interval_that_touches_half_tells_nothing():
+    """Only an interval wholly above ½ holds, and only one wholly below contradicts."""
+    touching_below = _matrix({("A", "B"): (0.8, 0.6, 0.9), ("B", "C"): (0.3, 0.1, 0.5)})
+    assert ordering_verdict(touching_below, ORDER)[0] == \
+        "cannot be told apart at this sample size"
+    touching_above = _matrix({("A", "B"): (0.8, 0.6, 0.9), ("B", "C"): (0.7, 0.5, 0.9)})
+    assert ordering_verdict(touching_above, ORDER)[0] == \
+        "cannot be told apart at this sample size"
+
+
+def test_the_note_word_for_word_with_two_reversed_pairs_and_an_unnamed_metric():
+    both_against = _matrix({("MAICQL", "MAISAC"): (0.3, 0.1, 0.45),
+                            ("MAISAC", "BC"): (0.2, 0.05, 0.4)})
+    holds = _matrix({("MAICQL", "MAISAC"): (0.8, 0.6, 0.9), ("MAISAC", "BC"): (0.9, 0.7, 1.0)})
+    note = ordering_note({"repair_rate": both_against, "made_up": holds}, "fleet")
+    assert note == (
+        "`fleet`: the paper's ordering MAICQL > MAISAC > BC (GAIL not in this study): "
+        "by repair rate (Table I's column) it **is contradicted** (P(MAICQL > MAISAC) = "
+        "0.30 [0.10, 0.45]; P(MAISAC > BC) = 0.20 [0.05, 0.40]); by made_up it **holds** "
+        "(the least sure pair: P(MAICQL > MAISAC) = 0.80 [0.60, 0.90]). Reversed against the "
+        "paper here: MAISAC over MAICQL, BC over MAISAC by repair rate.")
+
+
+def test_the_note_with_every_method_and_none_reversed_ends_at_its_verdicts():
+    order = ("MAICQL", "MAISAC", "BC", "GAIL")
+    holds = _matrix({(x, y): (0.9, 0.7, 1.0) for x, y in itertools.pairwise(order)})
+    note = ordering_note({"net_profit": holds}, "calm")
+    assert note == ("`calm`: the paper's ordering MAICQL > MAISAC > BC > GAIL: by net profit "
+                    "(the study's main metric) it **holds** (the least sure pair: "
+                    "P(MAICQL > MAISAC) = 0.90 [0.70, 1.00]).")
+
+
+def test_the_note_of_a_scenario_with_one_of_the_papers_methods():
+    note = ordering_note({"net_profit": _matrix({("MAICQL", "IQL"): (0.9, 0.7, 1.0)})}, "calm")
+    assert note == "`calm`: fewer than two of the paper's MAICQL, MAISAC, BC, GAIL here."

@@ -76,3 +76,11 @@ def test_the_verdict_sorts_methods_by_their_interval_and_counts_their_seeds():
     ])
     assert line == ("`calm`: ahead: IQL (2 of 2 seeds); level: BC (0 of 2 seeds); "
                     "behind: GAIL (0 of 2 seeds).")
+
+
+def test_two_methods_on_one_side_are_listed_with_a_comma():
+    line = paired_verdict("rush", [
+        paired("IQL", "rush", np.array([[2.0, 3.0], [1.0, 2.0]])),
+        paired("BC", "rush", np.array([[1.0, 1.0], [2.0, 1.0]])),
+    ])
+    assert line == "`rush`: ahead: IQL (2 of 2 seeds), BC (2 of 2 seeds)."
