@@ -77,7 +77,8 @@ def _cardinality_weights(profit: np.ndarray, feasible: np.ndarray) -> np.ndarray
 
 
 def _integer_weights(weights: np.ndarray, feasible: np.ndarray) -> np.ndarray:
-    """Integer weights for OR-Tools: exact when the inputs are integers, else scaled to 1e7."""
+    """Integer weights for OR-Tools: exact when the feasible inputs are integers below 2^40
+    (n·2^40 still fits int64 for n up to 8 million), else scaled so that the largest is 10^7."""
     values = weights[feasible]
     if values.size and np.all(values == np.round(values)) and values.max() < 2**40:
         return np.round(weights).astype(np.int64)
@@ -118,8 +119,11 @@ def _ortools(weights: np.ndarray, feasible: np.ndarray, **_: object) -> tuple[St
     solver.add_arcs_with_cost(np.concatenate(tails), np.concatenate(heads), np.concatenate(costs))
     status = solver.solve()
     columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
-    if status != solver.OPTIMAL:  # never read right_mate after a failed solve: it crashes
-        return ("infeasible" if status == solver.INFEASIBLE else "error"), columns
+    # The padded graph always has a perfect matching (every row its slot, every stand-in its
+    # column), so a failed solve is the solver's fault. Never read right_mate after one: it
+    # crashes.
+    if status != solver.OPTIMAL:
+        return "error", columns
     assert solver.num_nodes() == size
     for row in range(n_rows):
         col = solver.right_mate(row)
@@ -156,15 +160,24 @@ def _cpsat(
     solver.parameters.num_workers = 1  # deterministic
     if time_limit_s is not None:
         solver.parameters.max_time_in_seconds = float(time_limit_s)
-    result = solver.solve(model)
+    status = _cpsat_status(solver.solve(model))
     columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
-    if result not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-        status: Status = "infeasible" if result == cp_model.INFEASIBLE else "time_limit"
-        return status, columns
-    for (r, c), v in pairs.items():
-        if solver.boolean_value(v):
-            columns[r] = c
-    return ("optimal" if result == cp_model.OPTIMAL else "feasible"), columns
+    if status in ("optimal", "feasible"):
+        for (r, c), v in pairs.items():
+            if solver.boolean_value(v):
+                columns[r] = c
+    return status, columns
+
+
+def _cpsat_status(result: int) -> Status:
+    """CP-SAT's answer as a status. Taking no pair satisfies every constraint of the model, so
+    it is never infeasible: without a solution the time limit stopped it, and an infeasible or
+    invalid model is a fault of the model's construction."""
+    from ortools.sat.python import cp_model
+
+    statuses: dict[int, Status] = {cp_model.OPTIMAL: "optimal", cp_model.FEASIBLE: "feasible",
+                                   cp_model.UNKNOWN: "time_limit"}
+    return statuses.get(result, "error")
 
 
 def _cvxpy(
@@ -191,8 +204,12 @@ def _cvxpy(
     except cp.error.SolverError as err:
         raise RuntimeError(str(err)) from None
     columns = np.full(n_rows, NO_TARGET, dtype=np.int64)
+    # Taking no pair is feasible, so the model is never infeasible: short of a solution, either
+    # HiGHS's time limit stopped it (cvxpy's "user_limit") or it failed.
+    if problem.status == cp.USER_LIMIT:
+        return "time_limit", columns
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or x.value is None:
-        return ("infeasible" if problem.status == cp.INFEASIBLE else "error"), columns
+        return "error", columns
     values = np.asarray(x.value)
     if not np.allclose(values, np.round(values), atol=1e-6):
         return "error", columns  # a fractional LP solution would break the TU argument

@@ -153,7 +153,17 @@ MODULES: dict[str, Module] = {
                                        LOOSE,
                                        methods("study.report_protocol", None,
                                                "strongest_controller", "gap_share", "findings")),
-    "solvers/assignment.py": Module(("tests/solvers/test_assignment.py",), LOOSE),
+    # The OR-Library optimum on assign100 only: the larger instances check the same code at ten
+    # times the cost per mutant (they run in the suite and `nox -s bench -- solvers`).
+    "solvers/assignment.py": Module((*node_ids(
+        "tests/solvers/test_assignment.py", "test_exact_methods_match_scipy",
+        "test_no_damaged_node_and_empty_problems_return_a_status",
+        "test_bad_matrices_return_invalid", "test_more_auvs_than_damaged_nodes",
+        "test_cpsat_side_constraint_keeps_conflicting_nodes_apart",
+        "test_or_library_optima[assign100-methods0]", "test_bad_instance_files",
+        "test_solver_allocators_drive_the_world_like_the_exact_one",
+        "test_a_forked_child_solves_a_milp_after_its_parent_did"),
+        "tests/solvers/test_assignment_edges.py"), LOOSE),
     "rl/maicql.py": Module(
         ("tests/rl/test_maicql.py", "tests/rl/test_losses_by_hand.py",
          "tests/rl/test_seeds_per_agent.py"), LOOSE,

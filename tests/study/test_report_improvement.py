@@ -144,3 +144,12 @@ def test_the_note_with_every_method_and_none_reversed_ends_at_its_verdicts():
 def test_the_note_of_a_scenario_with_one_of_the_papers_methods():
     note = ordering_note({"net_profit": _matrix({("MAICQL", "IQL"): (0.9, 0.7, 1.0)})}, "calm")
     assert note == "`calm`: fewer than two of the paper's MAICQL, MAISAC, BC, GAIL here."
+
+
+def test_the_note_lists_every_missing_method_and_every_reversed_metric():
+    against = _matrix({("MAICQL", "MAISAC"): (0.2, 0.1, 0.3)})
+    note = ordering_note({"net_profit": against, "repair_rate": against}, "rush")
+    assert note.startswith("`rush`: the paper's ordering MAICQL > MAISAC (BC, GAIL not in "
+                           "this study): ")
+    assert note.endswith("Reversed against the paper here: MAISAC over MAICQL by net profit; "
+                         "MAISAC over MAICQL by repair rate.")
