@@ -41,7 +41,7 @@ from study.world.allocation import NO_TARGET, greedy_allocation
 Method = Literal["scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy"]
 METHODS: tuple[Method, ...] = ("scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp", "greedy")
 EXACT_METHODS: tuple[Method, ...] = ("scipy", "ortools", "cpsat", "cvxpy-lp", "cvxpy-milp")
-Status = Literal["optimal", "feasible", "infeasible", "time_limit", "invalid", "error"]
+Status = Literal["optimal", "feasible", "time_limit", "invalid", "error"]
 
 
 @dataclass(frozen=True)
