@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from ortools.sat.python import cp_model
 
+from solvers import assignment
 from solvers.assignment import (
     ORLIB_MAX_SIZE,
     _cpsat_status,
@@ -154,3 +155,55 @@ def test_a_cost_beyond_float64s_integers_is_refused_word_for_word(tmp_path):
         read_orlib_assignment(path)
     assert str(caught.value) == (f"{path}: the largest |cost| = {2**53 + 1} exceeds the limit "
                                  f"{2**53} (the solvers compute in float64)")
+
+
+def test_an_unknown_method_and_a_matrix_of_another_rank_are_invalid_word_for_word():
+    unknown = solve_assignment(np.ones((2, 2)), method="simplex")
+    assert (unknown.status, unknown.value, unknown.method, unknown.pairs) == \
+        ("invalid", 0.0, "simplex", 0)
+    assert unknown.columns.dtype == np.int64 and unknown.columns.shape == (0,)
+    assert unknown.message == ("unknown method 'simplex' (known: scipy, ortools, cpsat, "
+                               "cvxpy-lp, cvxpy-milp, greedy)")
+    flat = solve_assignment(np.ones(3), method="cpsat")
+    assert (flat.status, flat.value, flat.method, flat.columns.shape) == \
+        ("invalid", 0.0, "cpsat", (0,))
+    assert flat.columns.dtype == np.int64
+    assert flat.message == "profit must be a 2-D matrix, got shape (3,)"
+
+
+def test_a_solver_that_raises_is_reported_as_an_error_not_raised(monkeypatch):
+    def failing(weights, feasible, **_):
+        raise ValueError("out of memory")
+
+    monkeypatch.setitem(assignment._SOLVERS, "ortools", failing)
+    failed = solve_assignment(np.ones((3, 2)), method="ortools")
+    assert (failed.status, failed.method, failed.message, failed.value) == \
+        ("error", "ortools", "ortools: out of memory", 0)
+    assert failed.columns.dtype == np.int64 and failed.columns.tolist() == [NO_TARGET] * 3
+
+
+def test_a_solution_records_its_method_its_time_and_no_message():
+    solved = solve_assignment(np.array([[1.0, 2.0], [3.0, 1.0]]))
+    assert solved.method == "scipy" and solved.message == ""  # scipy: the default
+    assert 0.0 <= solved.seconds < 60.0
+    empty = solve_assignment(np.ones((2, 3)), np.zeros((2, 3), dtype=bool), method="cpsat")
+    assert empty.status == "optimal" and empty.columns.dtype == np.int64
+    assert empty.columns.tolist() == [NO_TARGET, NO_TARGET] and empty.value == 0
+
+
+def test_a_mask_of_zeros_and_ones_means_what_a_boolean_one_does():
+    profit = np.array([[1.0, 5.0], [2.0, 1.0]])
+    ones_and_zeros = np.array([[1, 0], [1, 1]])
+    for method in ("scipy", "cpsat"):
+        as_int = solve_assignment(profit, ones_and_zeros, method=method)
+        as_bool = solve_assignment(profit, ones_and_zeros.astype(bool), method=method)
+        assert as_int.columns.tolist() == as_bool.columns.tolist() == [0, 1], method
+
+
+def test_equal_profits_still_fill_every_feasible_pair():
+    """With every profit equal the spread is 0: the infeasible pairs, weighted 0, must stay
+    below the feasible ones, or scipy's full assignment takes one and a pair is lost."""
+    feasible = np.array([[True, True], [True, False]])
+    for method in ("scipy", "ortools", "cpsat", "cvxpy-lp"):
+        result = solve_assignment(np.zeros((2, 2)), feasible, method=method)
+        assert result.columns.tolist() == [1, 0], method
