@@ -211,7 +211,11 @@ def _resolved_offline_settings(stage: str) -> Callable[[dict[str, Any]], dict[st
         run = config.model_dump(mode="json", exclude={"seed", "source", *passed_on})
         learner_config = LEARNERS[stage][1](**{name: getattr(config, name)
                                                for name in LEARNER_SETTINGS[stage]})
-        return {**run, "learner": learner_config.model_dump(mode="json")}
+        # BC's decision weight came after the committed reports' runs: at its default of 1
+        # (every transition alike) it stays out of the key, so their keys stay as they were.
+        unweighted = {"decision_weight"} if getattr(learner_config, "decision_weight",
+                                                    None) == 1.0 else set()
+        return {**run, "learner": learner_config.model_dump(mode="json", exclude=unweighted)}
 
     resolve.__name__ = resolve.__qualname__ = f"resolved_{stage}_settings"
     return resolve

@@ -279,7 +279,7 @@ LEARNER_SETTINGS = {
     "maicql": ("hidden", "n_action_samples", "precision", "cql_weight", "actor_lr",
                "cql_target_gap", "bc_weight"),
     "iql": ("hidden", "precision", "expectile", "temperature"),
-    "bc": ("hidden",),
+    "bc": ("hidden", "decision_weight"),
 }
 
 
@@ -312,6 +312,7 @@ class OfflineConfig(ConfigModel):
     bc_weight: Number = field_of(MAICQLConfig, "bc_weight")
     expectile: Number = field_of(IQLConfig, "expectile")
     temperature: Number = field_of(IQLConfig, "temperature")
+    decision_weight: Number = field_of(BCConfig, "decision_weight")
     device: Device = device_field()
     source: dict[str, Any] = Field(default_factory=dict, description="what was trained on "
                                    "and evaluated in, for the record")

@@ -55,9 +55,11 @@ def test_an_old_config_json_loads_and_is_written_back_byte_for_byte():
     data = json.loads(OLD_CONFIG_JSON)
     config = check_settings(OfflineConfig, data, "config.json")
     # Written back the same, with the device that runs from before it was recorded ran with
-    # (its default, auto: the CPU then).
+    # (its default, auto: the CPU then) and BC's decision weight, which came later, at its
+    # default (every transition alike).
     written = json.loads(json.dumps(config.model_dump()))
     assert written.pop("device") == "auto"
+    assert written.pop("decision_weight") == 1.0
     assert json.dumps(written, indent=2) == OLD_CONFIG_JSON
     assert isinstance(config.cql_weight, int) and config.hidden == (64, 64)
     del data["source"]  # the resumed run's settings, as train-offline --resume reads them

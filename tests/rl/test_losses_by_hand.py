@@ -18,6 +18,7 @@ import torch
 from scipy.special import logsumexp
 
 import rl.maicql
+from rl.bc import BC, BCConfig
 from rl.gail import Discriminator
 from rl.iql import IQL, IQLConfig, expectile_loss
 from rl.maicql import MAICQL, MAICQLConfig
@@ -215,6 +216,30 @@ def test_maicql_update_statistics_and_critics_held_fixed_for_the_policy(monkeypa
     for parameter, grad in zip(model.critic.parameters(), critic_grads, strict=True):
         assert torch.equal(parameter.grad, grad)
     assert all(p.requires_grad for p in model.critic.parameters())
+
+
+# ------------------------------------------------------------------------------ BC
+
+
+@pytest.mark.parametrize("weight", [1.0, 20.0])
+def test_bc_loss_weights_the_changes_of_target(weight):
+    """Σ_j mean_b w_b‖tanh μ(s_b) − a_b‖², w_b = ``decision_weight`` where the scores after the
+    motion command (2 numbers) rank a row other than 0 first, else 1."""
+    act_dim = 2 + 3  # the motion command, then 3 candidate scores
+    g = torch.Generator().manual_seed(8)
+    obs = torch.randn(N, B, OBS, generator=g)
+    actions = torch.rand(N, B, act_dim, generator=g) * 2 - 1
+    actions[..., 2:] = -0.5
+    actions[0, 1, 3] = actions[1, 0, 4] = actions[1, 3, 3] = 0.9  # three changes of target
+    actions[0, 2, 2] = 0.9  # row 0 first: no change
+    model = BC(N, OBS, act_dim, [1, 2], BCConfig(hidden=(8,), decision_weight=weight))
+    start = copy.deepcopy(model)
+    stats = model.update({"observations": obs, "actions": actions})
+    squared = ((f64(start.actor.deterministic(obs)) - f64(actions)) ** 2).sum(axis=-1)
+    weights = np.ones((N, B))
+    weights[0, 1] = weights[1, 0] = weights[1, 3] = weight
+    expected = sum(np.mean(weights[j] * squared[j]) for j in range(N))
+    assert stats["bc_loss"] == pytest.approx(expected / N, rel=1e-6)
 
 
 # ------------------------------------------------------------------------------ IQL

@@ -801,6 +801,20 @@ def test_gails_discriminator_settings_are_in_its_key_and_checked():
             check(settings)
 
 
+def test_bcs_decision_weight_is_in_its_key_only_away_from_one_and_checked():
+    """At 1 (every transition alike) BC's decision weight leaves the key of the runs made
+    before the setting existed; another weight is another run; below 1 is refused."""
+    resolve = registry.get_stage("bc").resolve_settings
+    plain = resolve({"steps": 40})
+    assert "decision_weight" not in plain["learner"]
+    assert resolve({"steps": 40, "decision_weight": 1.0}) == plain
+    weighted = resolve({"steps": 40, "decision_weight": 20.0})
+    assert weighted["learner"]["decision_weight"] == 20.0 and weighted != plain
+    assert "decision_weight" not in registry.get_stage("maicql").resolve_settings({})["learner"]
+    with pytest.raises(ConfigError, match=re.escape("decision_weight")):
+        registry.get_stage("bc").check_settings({"decision_weight": 0.5})
+
+
 def test_the_warmup_cruise_is_in_an_experts_key_only_where_it_changes_the_run():
     """Left out, or beside a random warm-up, the cruise speed changes nothing, and the key is
     the one the runs of the committed reports have; a greedy warm-up's cruise is another run."""
