@@ -28,6 +28,7 @@ from solvers.planner import PlanSettings, RepairPlan, cruise_speeds, plan_bound,
 from study.world.allocation import NO_TARGET
 from study.world.config import ScenarioConfig
 from study.world.core import MOTION_SIZE, NodeRepairCore, action_for
+from study.world.exposure import EXPOSURE_NAMES
 from study.world.metrics import METRIC_NAMES
 from study.world.policies import GreedyController
 
@@ -115,7 +116,7 @@ def bound_episodes(config: ScenarioConfig, episode_seeds: Sequence[int],
     core.reset(list(episode_seeds))
     rows = []
     for world in range(core.batch_size):
-        row = dict.fromkeys(METRIC_NAMES, math.nan)
+        row = dict.fromkeys((*METRIC_NAMES, *EXPOSURE_NAMES), math.nan)
         row["net_profit"] = plan_bound(core, world, settings)
         row["steps"] = math.nan
         rows.append(row)

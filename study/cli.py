@@ -67,6 +67,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         method = get_method(args.method)
     except KeyError as err:
         raise ConfigError(str(err.args[0])) from None
+    config = method.evaluation_scenario(config)  # e.g. the exact allocator's rows
     try:
         method.check(config)
     except ValueError as err:
@@ -84,7 +85,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             policy = method.policy(config, args.seed)
         except ValueError as err:  # a learner: it needs its trained stages
             raise ConfigError(str(err)) from None
-        episodes = evaluate(config, policy, seeds)
+        episodes = evaluate(config, policy, seeds, exposure=True)
     means = mean_metrics(episodes)
     print(f"{method.name} on {config.name}, {len(episodes)} {args.episode_set} episodes "
           f"(seed {args.seed}):")

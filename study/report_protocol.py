@@ -48,7 +48,8 @@ TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the 
 TUNING_COLUMNS = ("scenario", "seed", "cruise_speed_mps", "validation_net_profit", "chosen")
 COSTS_FILE = "costs.md"  # decision time per step beside net profit (machine-dependent)
 COSTS_TABLE = "costs.csv"
-COSTS_COLUMNS = ("method", "scenario", "net_profit_iqm", "decision_ms_per_step", "world_steps")
+COSTS_COLUMNS = ("method", "scenario", "net_profit_iqm", "decision_ms_per_step",
+                 "environment_ms_per_step", "world_steps")
 SIDE_WORDS = {"ahead": "ahead of it", "level": "level with it", "behind": "behind it"}
 ONE_POINT = 1.0  # the difference of net profit whose sample size the power section gives
 # The controller-to-plan gap is shared out only where the plan leads the controller by more
@@ -314,15 +315,16 @@ def gap_section(runs: StudyRuns, scenarios: Sequence[str], table, learners: Sequ
 
 
 def cost_rows(runs: StudyRuns, scenarios: Sequence[str], table) -> list[dict]:
-    """Per method and scenario: net profit (IQM) and the milliseconds its policy took to
-    decide one world's step (its ``on_reset`` included), over every seed's evaluation; only
-    methods whose evaluations timed their decisions (``timing.json``)."""
+    """Per method and scenario: net profit (IQM), the milliseconds its policy took to decide
+    one world's step (its ``on_reset`` included) and the simulator's step took (the allocator
+    included; NaN for an evaluation from before it was timed), over every seed's evaluation;
+    only methods whose evaluations timed their decisions (``timing.json``)."""
     from study.world.evaluate import TIMING_FILE
 
     rows = []
     for scenario in scenarios:
         for method in runs.config["methods"]:
-            seconds = steps = 0.0
+            seconds = environment = steps = 0.0
             for seed in runs.config["seeds"]:
                 folder = runs.evaluate_dirs.get((method, scenario, seed))
                 path = folder / TIMING_FILE if folder is not None else None
@@ -330,11 +332,13 @@ def cost_rows(runs: StudyRuns, scenarios: Sequence[str], table) -> list[dict]:
                     continue
                 timing = json.loads(path.read_text(encoding="utf-8"))
                 seconds += float(timing["decision_s"])
+                environment += float(timing.get("environment_s", math.nan))
                 steps += float(timing["world_steps"])
             if steps:
                 rows.append({"method": method, "scenario": scenario,
                              "net_profit_iqm": table[(method, scenario, "net_profit")][0],
                              "decision_ms_per_step": 1000.0 * seconds / steps,
+                             "environment_ms_per_step": 1000.0 * environment / steps,
                              "world_steps": int(steps)})
     return rows
 
@@ -345,14 +349,22 @@ def costs_text(study: str, rows: Sequence[dict], machine: str) -> str:
              "Milliseconds a method's policy took to decide one world's step (all its AUVs' "
              "actions; for the plan its planning at reset and its re-plans included), averaged "
              "over every evaluation step of every seed, with all worlds of a seed decided in "
-             "one batch; and its net profit (IQM, Table I of report.md). Timings depend on "
+             "one batch; the milliseconds the simulator's step took (physics, nodes, and "
+             "the allocator of Eqs. 12-13: compare a rule with its exact-allocator twin); and "
+             "its net profit (IQM, Table I of report.md). Timings depend on "
              "the machine and its load, so they live here and not in the report.", "",
              f"Machine: {machine}.", "",
-             "| Method | Scenario | Net profit (IQM) | ms per step | Steps timed |",
-             "|---|---|---|---|---|"]
+             "| Method | Scenario | Net profit (IQM) | decision ms per step | simulator ms per "
+             "step | Steps timed |",
+             "|---|---|---|---|---|---|"]
     lines += [f"| {r['method']} | `{r['scenario']}` | {r['net_profit_iqm']:.2f} | "
-              f"{r['decision_ms_per_step']:.3f} | {r['world_steps']} |" for r in rows]
+              f"{r['decision_ms_per_step']:.3f} | {_ms(r['environment_ms_per_step'])} | "
+              f"{r['world_steps']} |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def _ms(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.3f}"
 
 
 # ------------------------------------------------------------------ findings

@@ -37,10 +37,11 @@ import numpy as np
 import pandas as pd
 
 from study.stats import Interval, bootstrap_iqm
+from study.world.exposure import EXPOSURE_NAMES
 from study.world.metrics import METRIC_NAMES
 
 KEYS = ("method", "scenario", "mixture", "seed")
-EPISODE_FIELDS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
+EPISODE_FIELDS = ("episode", "episode_seed", *METRIC_NAMES, *EXPOSURE_NAMES, "steps")
 EPISODE_FRAME_COLUMNS = (*KEYS, *EPISODE_FIELDS, "normalised_score")
 PER_SEED_COLUMNS = (*KEYS, *METRIC_NAMES, "normalised_score", "episodes")
 DATASET_STAGE = "dataset"
@@ -191,9 +192,13 @@ def _from_report(folder: Path) -> StudyResults:
         raise ResultsError(f"{parquet if parquet.exists() else csv}: cannot read it "
                            f"({_reason(err)})") from None
     missing = [c for c in (*KEYS, *EPISODE_FIELDS) if c not in episodes.columns]
-    if missing == ["mixture"]:  # a report written before the data ladder
+    if "mixture" in missing:  # a report written before the data ladder
         episodes.insert(2, "mixture", "")
-    elif missing:
+    for name in EXPOSURE_NAMES:  # a report written before the turbulence exposure
+        if name in missing:
+            episodes[name] = math.nan
+    missing = [c for c in missing if c != "mixture" and c not in EXPOSURE_NAMES]
+    if missing:
         raise ResultsError(f"{folder}: episodes have no '{missing[0]}' column")
     if "normalised_score" not in episodes.columns:
         episodes["normalised_score"] = math.nan
@@ -210,10 +215,12 @@ def _from_report(folder: Path) -> StudyResults:
 def _typed(episodes: pd.DataFrame) -> pd.DataFrame:
     episodes = episodes[list(EPISODE_FRAME_COLUMNS)].copy()
     for column in ("method", "scenario", "mixture"):
-        episodes[column] = episodes[column].fillna("").astype(str)
+        # object first: a column read back all empty is float NaN, which "" cannot fill
+        episodes[column] = episodes[column].astype(object).fillna("").astype(str)
     for column in ("seed", "episode", "episode_seed"):
         episodes[column] = episodes[column].astype("int64")
-    for column in (*METRIC_NAMES, "steps", "normalised_score"):  # steps: NaN for the bound
+    # steps and the exposure: NaN for the bound
+    for column in (*METRIC_NAMES, *EXPOSURE_NAMES, "steps", "normalised_score"):
         episodes[column] = episodes[column].astype(float)
     return episodes.reset_index(drop=True)
 

@@ -26,7 +26,8 @@ from study.world.registry import StageContext, get_method, get_stage, stages_for
 # MethodSpec.result_version, a stage's its StageSpec.result_version (docs/design.md, "Job keys").
 # 2: the evaluation protocol (train / validation / test episodes, study.world.seeding).
 # 3: every evaluation also times its policy's decisions (timing.json; the metrics are v2's).
-EVALUATION_RESULT_VERSION = 3
+# 4: every evaluation also records its turbulence exposure (study.world.exposure).
+EVALUATION_RESULT_VERSION = 4
 PROGRESS_FILE = "progress.json"  # a running job's steps (study.world.progress.reporting_to)
 DONE_FILE = "done.json"
 
@@ -188,6 +189,8 @@ def _evaluation_job(cell: _Cell, method: str, mixture: str | None, reads_data: b
             "scenario_source": cell.scenario_name, "seed": cell.seed,
             "episodes": config.episodes, "recorded": recorded,
             "episode_set": config.episode_set, "inputs": _input_keys(needs)}
+    if method_spec.scenario_overrides:
+        spec["scenario_overrides"] = dict(method_spec.scenario_overrides)
 
     def context(out_dir: Path) -> EvaluationContext:
         return EvaluationContext(method, cell.scenario, cell.seed, config.episodes, recorded,

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from study.pipeline.jobs import DONE_FILE, PROGRESS_FILE, EvaluationContext, Job
 from study.world.config import ConfigError
+from study.world.exposure import EXPOSURE_NAMES
 from study.world.io import (
     LOCK_FILE,
     csv_text,
@@ -34,7 +35,7 @@ from study.world.metrics import METRIC_NAMES
 from study.world.progress import read_progress, reporting_to
 from study.world.registry import get_method, get_stage
 
-EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, "steps")
+EPISODE_COLUMNS = ("episode", "episode_seed", *METRIC_NAMES, *EXPOSURE_NAMES, "steps")
 OUTPUTS_KEY = "outputs"  # done.json: {relative path: SHA-256} of every file the job wrote
 
 
@@ -44,15 +45,20 @@ def evaluate_method(context: EvaluationContext) -> None:
     from study.world.seeding import episode_seeds
 
     spec = get_method(context.method)
+    scenario = spec.evaluation_scenario(context.scenario)
     seeds = episode_seeds(context.seed, context.episodes, context.episode_set)
     if spec.run_episodes is not None:
-        episodes = spec.run_episodes(context.scenario, context.seed, seeds)
+        episodes = spec.run_episodes(scenario, context.seed, seeds)
     else:
-        timed = TimedPolicy(spec.policy(context.scenario, context.seed, context.inputs))
-        episodes = evaluate(context.scenario, timed, seeds)
+        timed = TimedPolicy(spec.policy(scenario, context.seed, context.inputs))
+        start = time.perf_counter()
+        episodes = evaluate(scenario, timed, seeds, exposure=True)
+        # The rest of the loop's time is the simulator's step, the allocator's included.
+        environment_s = time.perf_counter() - start - timed.seconds
         # Machine-dependent, so apart from the episodes: the report's costs file reads it.
         write_text_atomic(context.out_dir / TIMING_FILE, json.dumps(
-            {"decision_s": timed.seconds, "world_steps": timed.world_steps}))
+            {"decision_s": timed.seconds, "environment_s": environment_s,
+             "world_steps": timed.world_steps}))
     rows = [{"episode": i, "episode_seed": s, **e} for i, (s, e) in enumerate(
         zip(seeds, episodes, strict=True))]
     write_text_atomic(context.out_dir / "episodes.csv", csv_text(rows, EPISODE_COLUMNS))
@@ -67,11 +73,12 @@ def _record(context: EvaluationContext, spec, episode_seed: int, index: int) -> 
     from study.recording import write_recording
     from study.world.trace import save_trace, trace_episode
 
-    policy = spec.policy(context.scenario, context.seed, context.inputs)
-    trace = trace_episode(context.scenario, policy, episode_seed)
+    scenario = spec.evaluation_scenario(context.scenario)
+    policy = spec.policy(scenario, context.seed, context.inputs)
+    trace = trace_episode(scenario, policy, episode_seed)
     save_trace(trace, context.out_dir / f"trace{index}.npz")
-    write_recording(trace, context.scenario, context.out_dir / f"episode{index}.rrd",
-                    method=context.method, scenario=context.scenario.name)
+    write_recording(trace, scenario, context.out_dir / f"episode{index}.rrd",
+                    method=context.method, scenario=scenario.name)
 
 
 NOT_SHARED = "--runs must be a folder every node shares"

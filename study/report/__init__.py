@@ -42,6 +42,7 @@ from study.report.comparisons import (
     ordering_verdict,
     paired_section,
 )
+from study.report.exposure import exposure_section
 from study.report.inputs import (
     COLUMN_TITLES,
     LEARNERS,
@@ -107,6 +108,7 @@ SECTIONS: tuple[Section, ...] = (
     tuned_baselines,
     improvement_section,
     paired_section,
+    exposure_section,
     learners_gap,
     costs_note,
     power,

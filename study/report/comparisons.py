@@ -12,7 +12,12 @@ import pandas as pd
 
 from study.document import Block, Bullets, Heading, Image, Paragraph, Table
 from study.paired import paired, paired_differences, paired_row, paired_verdict
-from study.report.inputs import LEARNERS, SCRIPTED_REFERENCES, ReportInputs
+from study.report.inputs import (
+    EXACT_ALLOCATOR_TWINS,
+    LEARNERS,
+    SCRIPTED_REFERENCES,
+    ReportInputs,
+)
 from study.report_protocol import controller_reference
 from study.results import score_matrix
 from study.stats import Interval, improvement_matrix
@@ -176,8 +181,8 @@ def paired_section(report: ReportInputs) -> list[Block]:
     # scripted, so it flies every method's episodes too; the tuned controller where there is one
     reference = controller_reference(runs.config["methods"])
     episodes = runs.table_episodes
-    methods = [m for m in report.methods
-               if m in (*LEARNERS, *SCRIPTED_REFERENCES) and m != reference]
+    methods = [m for m in report.methods if m != reference
+               and m in (*LEARNERS, *SCRIPTED_REFERENCES, *EXACT_ALLOCATOR_TWINS)]
     found = [paired(m, s, d) for m in methods for s in scenarios
              if (d := paired_differences(episodes, m, reference, s)) is not None]
     if not found:

@@ -6,8 +6,10 @@ from __future__ import annotations
 import math
 
 from study.document import Block, Bullets, Heading, Paragraph, Table, interval_cell
+from study.paired import paired, paired_differences
 from study.report.inputs import (
     COLUMN_TITLES,
+    EXACT_ALLOCATOR_TWINS,
     SCRIPTED_REFERENCES,
     ReportInputs,
     methods_in_order,
@@ -124,9 +126,10 @@ def _gap_table(methods: list[str], table, scenarios: list[str]) -> Table | None:
 
 
 def solver_comparison_section(report: ReportInputs) -> list[Block]:
-    """The scripted controller, the plan and the bound side by side."""
+    """The scripted controllers (with the greedy and the exact allocator), the plan and the
+    bound side by side, and what the exact assignment changes, episode for episode."""
     table, scenarios = report.table, report.scenarios
-    methods = [m for m in (*SCRIPTED_REFERENCES, "bound")
+    methods = [m for m in (*SCRIPTED_REFERENCES, *EXACT_ALLOCATOR_TWINS, "bound")
                if any((m, s, "net_profit") in table for s in scenarios)]
     if len(methods) < 2:
         return []
@@ -135,8 +138,29 @@ def solver_comparison_section(report: ReportInputs) -> list[Block]:
     return [
         Heading(2, "Solver comparison"),
         Paragraph("Net profit (IQM, 95% interval) of the scripted allocation controller "
-                  "(Eqs. 12-13 each step; at its default and its tuned cruise speed), the "
+                  "(Eqs. 12-13 each step; at its default and its tuned cruise speed, and with "
+                  "the exact assignment in place of the greedy allocator), the "
                   "clairvoyant plan and its bound. The solvers' "
                   "own benchmarks against published instances: `nox -s bench -- solvers`."),
         Table(("Method", *scenarios), rows),
+        *_allocator_shortfall(report),
     ]
+
+
+def _allocator_shortfall(report: ReportInputs) -> list[Block]:
+    """Each rule with the exact allocator against itself with the greedy one, paired."""
+    episodes, lines = report.runs.table_episodes, []
+    for exact, greedy in EXACT_ALLOCATOR_TWINS.items():
+        for scenario in report.scenarios:
+            differences = paired_differences(episodes, exact, greedy, scenario)
+            if differences is None:
+                continue
+            mean = paired(exact, scenario, differences).mean
+            lines.append(f"`{scenario}`, the {greedy}: {mean.point:+.2f} [{mean.low:+.2f}, "
+                         f"{mean.high:+.2f}] net profit with the exact allocator")
+    if not lines:
+        return []
+    return [Paragraph("The greedy allocator's shortfall, episode for episode (the exact "
+                      "assignment's net profit minus the greedy allocator's on the same "
+                      "episodes, mean [95%]; the time each takes per step: costs.md):"),
+            Bullets(tuple(lines))]

@@ -18,6 +18,7 @@ import numpy as np
 
 from study.world.config import ScenarioConfig
 from study.world.core import NodeRepairCore, StepOutput
+from study.world.exposure import TurbulenceExposure
 from study.world.metrics import METRIC_NAMES, episode_metrics
 from study.world.policies import Policy
 
@@ -126,20 +127,31 @@ class TimedPolicy:
 
 
 def evaluate(
-    config: ScenarioConfig, policy: Policy, seeds: Sequence[int]
+    config: ScenarioConfig, policy: Policy, seeds: Sequence[int], *, exposure: bool = False
 ) -> list[dict[str, float]]:
-    """Run one episode per seed (all at once, one world each) and return each one's metrics,
-    taken at the step its episode ends."""
+    """Run one episode per seed (all at once, one world each) and return each one's metrics
+    (``METRIC_NAMES``, then with ``exposure`` the turbulence exposure's ``EXPOSURE_NAMES``,
+    then the steps), taken at the step its episode ends. The study's evaluation jobs ask for
+    the exposure; the trainers' own evaluations, which only select, do not."""
     results: list[dict[str, float]] = [{} for _ in seeds]
+    exposures: list[TurbulenceExposure] = []  # the one accumulator, made once the core is
+
+    def start_exposure(core: NodeRepairCore, observations: np.ndarray) -> None:
+        exposures.append(TurbulenceExposure(core))
 
     def keep_metrics(step: Step) -> None:
+        if exposure:
+            exposures[0].add(step.core, step.live)
         if step.ended.size:
             metrics = episode_metrics(step.core)
             for w in step.ended:
                 results[w] = {name: float(metrics[name][w]) for name in METRIC_NAMES}
+                if exposure:
+                    results[w] |= exposures[0].of(w)
                 results[w]["steps"] = float(metrics["steps"][w])
 
-    run_episodes(config, policy, seeds, keep_metrics)
+    run_episodes(config, policy, seeds, keep_metrics,
+                 on_start=start_exposure if exposure else None)
     return results
 
 

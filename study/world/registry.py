@@ -78,6 +78,17 @@ class MethodSpec:
     # ``prior_seconds_per_episode``.
     prior_s_per_episode: float = 0.1  # the quick study's learners: 0.02-0.15 s an episode
     prior_scale: Callable[[ScenarioConfig], float] | None = None
+    # Settings of the scenario that this method's evaluations replace (load_scenario's
+    # overrides), e.g. the exact allocator in place of the greedy one; in the job's key.
+    scenario_overrides: Mapping[str, Any] = field(default_factory=dict)
+
+    def evaluation_scenario(self, scenario: ScenarioConfig) -> ScenarioConfig:
+        """The scenario this method is evaluated in: the study's, with its overrides."""
+        if not self.scenario_overrides:
+            return scenario
+        from study.world.config import load_scenario
+
+        return load_scenario(scenario, **self.scenario_overrides)
 
     def prior_seconds_per_episode(self, scenario: ScenarioConfig) -> float:
         """The prior cost of one evaluation episode of this method in ``scenario``, seconds."""
@@ -233,6 +244,29 @@ register_method(
         lambda config, seed: NearestNodeController(config),
         "the greedy controller scoring its candidate nodes by distance alone (v5)",
         check_scenario=_check_scores_mode,
+    )
+)
+
+# The same rules with the exact assignment of Eqs. 12-13 (scipy's linear_sum_assignment) in
+# place of the greedy allocator, so that a report measures the greedy one's shortfall.
+EXACT_ALLOCATOR = {"allocator": "exact"}
+register_method(
+    MethodSpec(
+        "greedy controller (exact allocator)",
+        "baseline",
+        lambda config, seed: GreedyController(config),
+        "the greedy controller with the exact assignment each step (Eqs. 12-13)",
+        scenario_overrides=EXACT_ALLOCATOR,
+    )
+)
+register_method(
+    MethodSpec(
+        "nearest-node controller (exact allocator)",
+        "baseline",
+        lambda config, seed: NearestNodeController(config),
+        "the nearest-node controller with the exact assignment of its scores each step (v5)",
+        check_scenario=_check_scores_mode,
+        scenario_overrides=EXACT_ALLOCATOR,
     )
 )
 

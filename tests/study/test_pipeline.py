@@ -93,7 +93,8 @@ def test_the_hard_preset_is_the_quick_one_on_the_hard_scenarios_with_the_learned
     assert hard.stages["dataset"] == {**quick.stages["dataset"], "mixture": "plan"}
     assert ({k: v for k, v in hard.stages.items() if k != "dataset"}
             == {k: v for k, v in quick.stages.items() if k != "dataset"})
-    assert set(hard.methods) == {*quick.methods, "nearest-node controller"}
+    assert set(hard.methods) == {*quick.methods, "nearest-node controller",
+                                 "nearest-node controller (exact allocator)"}
     different = {"name", "scenarios", "reward", "overrides", "stages", "methods"}
     assert ({k: v for k, v in hard.model_dump().items() if k not in different}
             == {k: v for k, v in quick.model_dump().items() if k not in different})
@@ -607,8 +608,9 @@ def test_the_costs_file_gives_every_policys_decision_time_beside_its_score(finis
     # Every world's every step decided, for each seed: at least the episodes' own steps.
     assert all(n >= len(config.seeds) * config.episodes for n in steps.values())
     assert all(float(r["decision_ms_per_step"]) > 0 for r in rows)
+    assert all(float(r["environment_ms_per_step"]) > 0 for r in rows)
     assert "costs.md" in (out / "report.md").read_text()
-    assert "ms per step" in (out / "costs.md").read_text()
+    assert "simulator ms per step" in (out / "costs.md").read_text()
 
 
 def test_the_manifest_records_the_machine_once_per_kind(finished, tmp_path):
