@@ -108,6 +108,12 @@ class AUVConfig(StrictModel):
         "`auv.candidates` open nodes of highest Eq. 2 priority for it, its current target "
         "first) and the allocator turns the team's scores into an assignment that satisfies "
         "Eqs. 12-13 (docs/model.md, 'The learned assignment')")
+    reassign: Literal["every_step", "when_free"] = Field(
+        "every_step", description="under `auv.assignment = 'scores'`, when an AUV's scores may "
+        "change its target (environment v6): 'every_step' (v5), or 'when_free', only when it "
+        "has none (at the start, after its repair, or while none was open for it): an AUV on "
+        "its way keeps its node, so its scores matter only where a choice is due "
+        "(docs/model.md, 'The learned assignment')")
     candidates: int = Field(8, ge=1, le=32, description="K, the candidate nodes each AUV "
                             "observes and scores under `auv.assignment = 'scores'`")
     candidates_by: Literal["priority", "distance"] = Field(
@@ -398,7 +404,8 @@ KEYED_ONLY_IF_CHANGED: dict[str, object] = {"auv.others_offsets": "diagonal",
                                              "auv.idle": "free",
                                              "auv.assignment": "allocator",
                                              "auv.candidates": 8,
-                                             "auv.candidates_by": "priority"}
+                                             "auv.candidates_by": "priority",
+                                             "auv.reassign": "every_step"}
 
 
 def scenario_key_dict(config: ScenarioConfig) -> dict[str, Any]:

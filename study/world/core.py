@@ -63,6 +63,9 @@ REWARD_TERMS = ("energy", "repair", "collision", "priority")
 MOTION_SIZE = 2
 ACTION_SIZE = MOTION_SIZE  # the action of the allocator mode (environment v0-v4)
 SPACE_BOUNDS = (-1.0, 1.0)
+# What a kept target is worth to the allocator under ``auv.reassign = "when_free"`` (v6): above
+# any score, which the step clips to SPACE_BOUNDS.
+KEPT_TARGET_SCORE = 2.0
 ENERGY, REPAIR, COLLISION, PRIORITY = range(4)
 
 
@@ -285,6 +288,8 @@ PARAMETERS: tuple[tuple[str, type, str | Callable[[ScenarioConfig], object]], ..
     ("idle_hold", bool, lambda c: c.auv.idle == "hold"),
     # The AUVs' scores pick the targets (True, v5), or the allocator from Eq. 2 alone.
     ("score_assignment", bool, lambda c: c.auv.assignment == "scores"),
+    # Under scores, an AUV bound for a node keeps it until it is free again (True, v6).
+    ("reassign_when_free", bool, lambda c: c.auv.reassign == "when_free"),
     ("n_candidates", int, candidate_count),
     # The candidate rows after the target: the nearest open nodes (True) or by Eq. 2.
     ("candidates_by_distance", bool, lambda c: c.auv.candidates_by == "distance"),
@@ -806,13 +811,19 @@ def _observe_worlds(s, p, new_target, obs, start: int, stop: int) -> None:
 @world_kernel
 def _score_matrices(s, p, actions, priority, feasible, start: int, stop: int) -> None:
     """The team's scores as the allocator's input (v5): AUV j may take only the nodes of its
-    candidate rows, each valued at its score for that row (clipped to [-1, 1])."""
+    candidate rows, each valued at its score for that row (clipped to [-1, 1]). Under
+    ``reassign_when_free`` (v6) an AUV with a target may take only it, valued above any
+    score, so that every allocator leaves it there."""
     n_auvs, n_nodes = s.position.shape[1], s.node_position.shape[1]
     for b in range(start, stop):
         for j in range(n_auvs):
             for m in range(n_nodes):
                 feasible[b, j, m] = False
             if s.repairing[b, j]:
+                continue
+            if p.reassign_when_free and s.target[b, j] >= 0:
+                feasible[b, j, s.target[b, j]] = True
+                priority[b, j, s.target[b, j]] = KEPT_TARGET_SCORE
                 continue
             for k in range(p.n_candidates):
                 m = s.candidates[b, j, k]

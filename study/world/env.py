@@ -96,7 +96,12 @@ them (docs/experiment-log.md, "Idle AUVs"). v5: ``auv.assignment="scores"`` adde
 decided every step which node each AUV went to, so a learner could only choose its speed and
 path; the plan's lead over the greedy controller on the hard scenarios comes from which node
 each AUV visits and when, the choice Eq. 11 optimises over β (docs/model.md, "The learned
-assignment").
+assignment"). v6: ``auv.reassign="when_free"`` added (the default, ``"every_step"``, is v5's):
+under scores an AUV on its way keeps its node, and its scores choose only while it has no
+target (at the start, after its repair). In v5 the LNS plan kept its row 0 on 98% of its steps,
+and the learners trained on it kept it on all of them, missing the 2% where the plan changes
+its mind (docs/experiment-log.md, "Where the learners leave the plan"); with a choice only
+where one is due, no mid-way switch can be taken by mistake, and none is left to miss.
 """
 
 from __future__ import annotations

@@ -172,3 +172,70 @@ def test_the_plan_follower_gives_each_auv_the_first_route_node_it_observes():
         assert (core.target[mask] == expected[mask]).all()
         checked += int(mask.sum())
     assert checked > 50
+
+
+# ------------------------------------------------------------------ v6: a choice only when due
+
+
+def test_when_free_an_auv_on_its_way_keeps_its_node_whatever_its_scores():
+    config = _scores_config(**{"auv.reassign": "when_free"})
+    core, _ = _world(config)
+    core.step(_scores_for(core, {0: 3, 1: 5}))  # no targets yet: the scores choose
+    chosen = core.target[0].copy()
+    assert (chosen >= 0).all()
+    for row in (4, 6, 1):  # then every other row preferred, step after step
+        core.step(_scores_for(core, {0: row, 1: row}))
+        assert core.target[0].tolist() == chosen.tolist()
+    # The same scores every step: v5 follows them, v6 did not.
+    every_step, _ = _world(_scores_config())
+    every_step.step(_scores_for(every_step, {0: 3, 1: 5}))
+    every_step.step(_scores_for(every_step, {0: 4, 1: 4}))
+    assert every_step.target[0, 0] != chosen[0]
+
+
+def test_when_free_the_kept_node_is_closed_to_the_others():
+    config = _scores_config(n_auvs=3, **{"auv.reassign": "when_free"})
+    core, _ = _world(config)
+    core.step(_scores_for(core, {0: 0, 1: 1, 2: 2}))
+    held = int(core.target[0, 0])
+    # Every AUV now wants AUV 0's node first.
+    actions = np.full((1, 3, core.action_size), -1.0)
+    actions[..., :MOTION_SIZE] = 0.0
+    for j in range(3):
+        rows = np.flatnonzero(core.candidates[0, j] == held)
+        if rows.size:
+            actions[0, j, MOTION_SIZE + rows[0]] = 1.0
+    before = core.target[0].copy()
+    core.step(actions)
+    assert core.target[0].tolist() == before.tolist()
+    assert len(set(core.target[0].tolist())) == 3
+
+
+def test_when_free_a_freed_auv_chooses_again():
+    # One AUV on a node 1 m away with a 1 s repair: it repairs, is free, and its scores count.
+    config = _scores_config(n_auvs=1, **{"auv.reassign": "when_free", "nodes.repair_time_s": 1.0,
+                                         "nodes.failure_rate_per_s": 0.0})
+    core, _ = _world(config)
+    first = int(core.candidates[0, 0, 0])
+    core.state.position[0, 0] = core.state.node_position[0, first] + [1.0, 0.0]
+    core.refresh()
+    core.step(_scores_for(core, {0: 0}))
+    assert core.target[0, 0] == first and core.repairing[0, 0]
+    for _ in range(3):
+        if not core.repairing[0, 0] and core.target[0, 0] < 0:
+            break
+        core.step(_scores_for(core, {0: 0}))
+    assert not core.state.damaged[0, first]
+    wanted = int(core.candidates[0, 0, 2])
+    core.step(_scores_for(core, {0: 2}))
+    assert core.target[0, 0] == wanted
+
+
+def test_every_step_is_v5_and_stays_out_of_the_job_keys():
+    from study.world.config import scenario_key_dict
+
+    default = _scores_config("rush")
+    assert default.auv.reassign == "every_step"
+    assert "reassign" not in scenario_key_dict(default)["auv"]
+    assert scenario_key_dict(_scores_config("rush", **{"auv.reassign": "when_free"}))[
+        "auv"]["reassign"] == "when_free"
