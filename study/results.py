@@ -191,14 +191,11 @@ def _from_report(folder: Path) -> StudyResults:
     except Exception as err:  # pyarrow and pandas raise many kinds for a broken file
         raise ResultsError(f"{parquet if parquet.exists() else csv}: cannot read it "
                            f"({_reason(err)})") from None
+    _fill_exposure(episodes)
     missing = [c for c in (*KEYS, *EPISODE_FIELDS) if c not in episodes.columns]
-    if "mixture" in missing:  # a report written before the data ladder
+    if missing == ["mixture"]:  # a report written before the data ladder
         episodes.insert(2, "mixture", "")
-    for name in EXPOSURE_NAMES:  # a report written before the turbulence exposure
-        if name in missing:
-            episodes[name] = math.nan
-    missing = [c for c in missing if c != "mixture" and c not in EXPOSURE_NAMES]
-    if missing:
+    elif missing:
         raise ResultsError(f"{folder}: episodes have no '{missing[0]}' column")
     if "normalised_score" not in episodes.columns:
         episodes["normalised_score"] = math.nan
@@ -210,6 +207,14 @@ def _from_report(folder: Path) -> StudyResults:
     empty = pd.DataFrame(columns=["key", "stage", "label", "folder", "method", "scenario",
                                   "mixture", "seed"])
     return StudyResults(folder, config, _typed(episodes), empty)
+
+
+def _fill_exposure(episodes: pd.DataFrame) -> None:
+    """Episodes evaluated before the turbulence exposure (evaluation v4) get its columns,
+    NaN: unknown."""
+    for name in EXPOSURE_NAMES:
+        if name not in episodes.columns:
+            episodes[name] = math.nan
 
 
 def _typed(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -257,6 +262,7 @@ def _read_episodes(path: Path) -> pd.DataFrame:
                            "to run it again)") from None
     except Exception as err:
         raise ResultsError(f"{path}: cannot read it ({_reason(err)})") from None
+    _fill_exposure(frame)
     missing = [c for c in EPISODE_FIELDS if c not in frame.columns]
     if missing:
         raise ResultsError(f"{path}: no '{missing[0]}' column")
