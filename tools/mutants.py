@@ -56,6 +56,9 @@ class Module:
     tests: tuple[str, ...]
     target: float
     functions: tuple[str, ...] = ()
+    # Mutants run at once per ``--max-children``: more than 1 where a module's mutants mostly
+    # wait (a select() on a worker that a mutant never lets answer) rather than compute.
+    per_child: int = 1
 
 
 SEPARATOR = "\N{LATIN LETTER LATERAL CLICK}"  # mutmut's, in a method's mutant names: xǁClassǁname
@@ -80,6 +83,8 @@ MODULES: dict[str, Module] = {
                                       "tests/world/test_tuning.py"), STRICT),
     "study/world/energy.py": Module(("tests/world/test_mean_current.py",
                                      "tests/world/test_physics.py"), STRICT),
+    "study/world/exposure.py": Module(("tests/world/test_exposure.py",
+                                       "tests/study/test_report_exposure.py"), STRICT),
     "study/world/seeding.py": Module(("tests/world/test_episode_sets.py",
                                       "tests/world/test_seed_streams.py",
                                       "tests/rl/test_seeds_per_agent.py"), STRICT),
@@ -110,7 +115,11 @@ MODULES: dict[str, Module] = {
         "test_the_sandbox_environment_is_empty_even_for_code_that_reads_it",
         "test_the_sandbox_contains_attacks", "test_an_infinite_loop_is_killed_by_the_wall_clock",
         "test_an_infinite_loop_is_killed_by_the_cpu_limit",
-        "test_a_failed_sandbox_is_not_asked_again")), LOOSE),
+        "test_a_failed_sandbox_is_not_asked_again")), LOOSE,
+        # Its timeout mutants wait out the sandbox's own wall clock with the cores idle (561
+        # CPU s in 1,298 s of wall, 2 children): 4 at a time per core overlap the waits. The
+        # one test that burns CPU on purpose gives its 1 CPU s a 60 s wall clock.
+        per_child=4),
     # The study's job keys (a key that misses a setting reuses a stale result) and the
     # checksums that refuse a finished job's changed outputs.
     "study/pipeline/jobs.py": Module((*node_ids(
@@ -299,8 +308,8 @@ def run_module(module: str, max_children: int, resume: bool) -> Result:
     cpu_before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
     with open(folder / "mutmut.log", "w", encoding="utf-8") as log:
-        done = mutmut(folder, "run", "--max-children", str(max_children), *row.functions,
-                      log=log)
+        done = mutmut(folder, "run", "--max-children", str(max_children * row.per_child),
+                      *row.functions, log=log)
     result.wall_s = time.monotonic() - start
     cpu_after = resource.getrusage(resource.RUSAGE_CHILDREN)
     result.cpu_s = ((cpu_after.ru_utime - cpu_before.ru_utime)
