@@ -170,8 +170,10 @@ MODULES: dict[str, Module] = {
         "test_bad_matrices_return_invalid", "test_more_auvs_than_damaged_nodes",
         "test_cpsat_side_constraint_keeps_conflicting_nodes_apart",
         "test_or_library_optima[assign100-methods0]", "test_bad_instance_files",
-        "test_solver_allocators_drive_the_world_like_the_exact_one",
-        "test_a_forked_child_solves_a_milp_after_its_parent_did"),
+        "test_solver_allocators_drive_the_world_like_the_exact_one"),
+        # Not test_a_forked_child_solves_a_milp_after_its_parent_did: it checks
+        # solvers/highs.py, and forking from inside mutmut's own threaded process it hung
+        # there once (it passes in the suite, which is where it guards the fix).
         "tests/solvers/test_assignment_edges.py"), LOOSE),
     "rl/maicql.py": Module(
         ("tests/rl/test_maicql.py", "tests/rl/test_losses_by_hand.py",
@@ -184,7 +186,8 @@ MODULES: dict[str, Module] = {
                          "tests/rl/test_seeds_per_agent.py"), LOOSE,
                         methods("rl.iql", None, "expectile_loss", "advantage_weights")
                         + methods("rl.iql", "IQL", "update")),
-    "rl/bc.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py"), LOOSE,
+    "rl/bc.py": Module(("tests/rl/test_iql.py", "tests/rl/test_seeds_per_agent.py",
+                        "tests/rl/test_losses_by_hand.py"), LOOSE,
                        methods("rl.bc", "BC", "update")),
     "rl/gail.py": Module(
         ("tests/rl/test_gail.py::test_discriminator_separates_expert_from_generator_data",

@@ -221,7 +221,7 @@ def test_maicql_update_statistics_and_critics_held_fixed_for_the_policy(monkeypa
 # ------------------------------------------------------------------------------ BC
 
 
-@pytest.mark.parametrize("weight", [1.0, 20.0])
+@pytest.mark.parametrize("weight", [1.0, 2.0, 20.0])
 def test_bc_loss_weights_the_changes_of_target(weight):
     """Σ_j mean_b w_b‖tanh μ(s_b) − a_b‖², w_b = ``decision_weight`` where the scores after the
     motion command (2 numbers) rank a row other than 0 first, else 1."""
@@ -240,6 +240,19 @@ def test_bc_loss_weights_the_changes_of_target(weight):
     weights[0, 1] = weights[1, 0] = weights[1, 3] = weight
     expected = sum(np.mean(weights[j] * squared[j]) for j in range(N))
     assert stats["bc_loss"] == pytest.approx(expected / N, rel=1e-6)
+
+
+def test_bc_loss_without_scores_weights_nothing():
+    """Actions of the allocator mode (the motion command alone) have no change of target to
+    weight: the loss is the plain one whatever ``decision_weight`` says."""
+    g = torch.Generator().manual_seed(9)
+    obs = torch.randn(N, B, OBS, generator=g)
+    actions = torch.rand(N, B, 2, generator=g) * 2 - 1
+    model = BC(N, OBS, 2, [1, 2], BCConfig(hidden=(8,), decision_weight=5.0))
+    start = copy.deepcopy(model)
+    stats = model.update({"observations": obs, "actions": actions})
+    squared = ((f64(start.actor.deterministic(obs)) - f64(actions)) ** 2).sum(axis=-1)
+    assert stats["bc_loss"] == pytest.approx(squared.mean(axis=1).sum() / N, rel=1e-6)
 
 
 # ------------------------------------------------------------------------------ IQL

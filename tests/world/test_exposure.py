@@ -42,15 +42,19 @@ def _lamb_oseen_speed(points: np.ndarray, config) -> np.ndarray:
 
 def test_near_a_vortex_is_a_disc_of_core_radii_around_each_centre():
     table = CurrentField(load_scenario("turbulent").current).vortex_table[:2]  # ϱ = 15 m
-    table[1, 3] = 1.0 / 5.0**2  # the second vortex with a 5 m core
+    table[1, 3] = 1.0 / 4.0**2  # the second vortex with a 4 m core (1/ϱ² exact in binary)
     x0, y0 = table[0, :2]
     x1, y1 = table[1, :2]
-    points = np.array([[x0 + 29.9, y0], [x0, y0 - 30.1], [x1 + 9.9, y1], [x1 + 10.1, y1],
+    points = np.array([[x0 + 29.9, y0], [x0, y0 - 30.1], [x1 + 7.9, y1], [x1 + 8.0, y1],
                        [x0 + 21.0, y0 + 21.0], [x0 + 22.0, y0 + 21.0]])
+    # Within, not at: exactly 2 radii (8 m of a 4 m core) is out.
     assert near_a_vortex(points, table).tolist() == [True, False, True, False, True, False]
-    # A wider reach takes in what a narrower one leaves out; the batch shape is kept.
-    assert near_a_vortex(points.reshape(2, 3, 2), table, 3.0).tolist() == [
-        [True, True, True], [True, True, True]]
+    # A wider reach takes in what a narrower one leaves out; the batch shape is kept. At 3
+    # radii, 40 m of the first centre is in (√6 radii, 36.7 m, would leave it out).
+    wider = np.vstack([points, [[x0 + 40.0, y0]]])[1:].reshape(2, 3, 2)
+    assert near_a_vortex(wider, table, 3.0).tolist() == [[True, True, True],
+                                                         [True, True, True]]
+    assert not near_a_vortex(np.array([x0 + 45.5, y0]), table, 3.0)
     assert not near_a_vortex(points, table[:0]).any()  # no vortices: never near one
 
 
@@ -89,22 +93,26 @@ def test_the_trainers_evaluations_leave_the_exposure_out():
 
 
 def test_only_the_live_worlds_count():
-    config = load_scenario("turbulent")
+    config = load_scenario("turbulent", n_auvs=3)  # 3 AUVs: not the 2 of a position's (x, y)
     core = NodeRepairCore(config, batch_size=2)
     core.reset([1, 2])
     exposure = TurbulenceExposure(core)
     assert all(math.isnan(exposure.of(0)[name]) for name in EXPOSURE_NAMES)  # before a step
-    core.state.position[0] = [[40.0, 80.0], [0.5, 0.5]]  # on a centre, and far from all
-    core.state.position[1] = [[40.0, 80.0], [100.0, 30.0]]  # both on centres
+    # On a centre, far from all, and on another centre; then all three on centres.
+    core.state.position[0] = [[40.0, 80.0], [0.5, 0.5], [100.0, 30.0]]
+    core.state.position[1] = [[40.0, 80.0], [100.0, 30.0], [160.0, 150.0]]
     core.refresh()
     exposure.add(core, np.array([0, 1]))
     exposure.add(core, np.array([0]))  # world 1's episode has ended: it no longer counts
-    assert exposure.auv_steps.tolist() == [4.0, 2.0]
-    assert exposure.of(0)["vortex_step_share"] == 0.5
+    assert exposure.auv_steps.tolist() == [6.0, 3.0]
+    assert exposure.of(0)["vortex_step_share"] == pytest.approx(2 / 3)
     assert exposure.of(1)["vortex_step_share"] == 1.0
     drift = np.hypot(*config.current.background_mps)
     # At a centre the vortex's own current vanishes: only the others' and the drift remain.
-    speeds = _lamb_oseen_speed(np.array([[40.0, 80.0], [0.5, 0.5], [100.0, 30.0]]), config)
-    assert exposure.of(1)["current_speed_mps"] == pytest.approx((speeds[0] + speeds[2]) / 2)
-    assert exposure.of(0)["current_speed_mps"] == pytest.approx((speeds[0] + speeds[1]) / 2)
+    speeds = _lamb_oseen_speed(
+        np.array([[40.0, 80.0], [0.5, 0.5], [100.0, 30.0], [160.0, 150.0]]), config)
+    assert exposure.of(1)["current_speed_mps"] == pytest.approx(
+        (speeds[0] + speeds[2] + speeds[3]) / 3)
+    assert exposure.of(0)["current_speed_mps"] == pytest.approx(
+        (speeds[0] + speeds[1] + speeds[2]) / 3)
     assert speeds[1] > drift * 0.5  # not a field without vortices by mistake
