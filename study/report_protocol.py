@@ -42,6 +42,10 @@ REFERENCE_METHOD = "LNS plan"  # the optimisation reference every method is meas
 DEFAULT_CONTROLLER = "greedy controller"
 TUNED_CONTROLLER = "greedy controller (tuned)"
 NEAREST_CONTROLLER = "nearest-node controller"  # environment v5's scripted choice by distance
+# The scripted rules again with the exact assignment (Eqs. 12-13) in place of the greedy
+# allocator → the rule itself (study.world.registry's twins)
+EXACT_ALLOCATOR_TWINS = {"greedy controller (exact allocator)": DEFAULT_CONTROLLER,
+                         "nearest-node controller (exact allocator)": NEAREST_CONTROLLER}
 TUNING_STAGE = "greedy-tuning"
 FINDINGS_FILE = "findings.md"
 TUNING_TABLE = "tuning.csv"  # the tuned baselines' validation grid, beside the report
@@ -64,9 +68,11 @@ def controller_reference(methods: Sequence[str]) -> str:
 
 def strongest_controller(methods: Sequence[str], table, scenario: str) -> str:
     """The scripted controller of highest net profit (IQM) in ``scenario``: the greedy one
-    (tuned where tuned) or, in environment v5, the nearest-node one. Picked on the report's
-    own episodes, it can only make a learner's lead smaller, never larger."""
-    present = [m for m in (controller_reference(methods), NEAREST_CONTROLLER)
+    (tuned where tuned), in environment v5 the nearest-node one, or either with the exact
+    allocator. Picked on the report's own episodes, it can only make a learner's lead
+    smaller, never larger."""
+    present = [m for m in (controller_reference(methods), NEAREST_CONTROLLER,
+                           *EXACT_ALLOCATOR_TWINS)
                if m in methods and (m, scenario, "net_profit") in table]
     if not present:
         return controller_reference(methods)

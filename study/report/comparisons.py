@@ -12,13 +12,8 @@ import pandas as pd
 
 from study.document import Block, Bullets, Heading, Image, Paragraph, Table
 from study.paired import paired, paired_differences, paired_row, paired_verdict
-from study.report.inputs import (
-    EXACT_ALLOCATOR_TWINS,
-    LEARNERS,
-    SCRIPTED_REFERENCES,
-    ReportInputs,
-)
-from study.report_protocol import controller_reference
+from study.report.inputs import LEARNERS, SCRIPTED_REFERENCES, ReportInputs
+from study.report_protocol import EXACT_ALLOCATOR_TWINS, controller_reference
 from study.results import score_matrix
 from study.stats import Interval, improvement_matrix
 

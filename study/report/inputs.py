@@ -28,10 +28,6 @@ LEARNERS = (*ONLINE_LEARNERS, *OFFLINE_LEARNERS)  # the trained methods: the mat
 # columns only, for reference
 SCRIPTED_REFERENCES = ("greedy controller", "greedy controller (tuned)",
                        "nearest-node controller", REFERENCE_METHOD)
-# A scripted rule with the exact assignment (Eqs. 12-13) in place of the greedy allocator →
-# the rule itself: the reports set the two side by side (the greedy allocator's shortfall).
-EXACT_ALLOCATOR_TWINS = {"greedy controller (exact allocator)": "greedy controller",
-                         "nearest-node controller (exact allocator)": "nearest-node controller"}
 
 Aggregates = dict[tuple[str, str, str], tuple[float, float, float]]
 

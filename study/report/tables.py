@@ -9,12 +9,16 @@ from study.document import Block, Bullets, Heading, Paragraph, Table, interval_c
 from study.paired import paired, paired_differences
 from study.report.inputs import (
     COLUMN_TITLES,
-    EXACT_ALLOCATOR_TWINS,
     SCRIPTED_REFERENCES,
     ReportInputs,
     methods_in_order,
 )
-from study.report_protocol import MEAN_TITLES, REFERENCE_METHOD, mean_cells
+from study.report_protocol import (
+    EXACT_ALLOCATOR_TWINS,
+    MEAN_TITLES,
+    REFERENCE_METHOD,
+    mean_cells,
+)
 from study.study_runs import StudyRuns
 from study.world.metrics import METRIC_NAMES
 

@@ -36,3 +36,21 @@ def test_the_strongest_controller_is_the_reference_where_the_study_has_several()
     # Against it the learner is behind: a stronger reference only shrinks its lead.
     assert gap_share(table, "BC", NEAREST_CONTROLLER, "rush") == (75.0 - 82.0) / (90.0 - 82.0)
     assert strongest_controller(methods[:2], table, "rush") == "greedy controller (tuned)"
+
+
+def test_a_rule_with_the_exact_allocator_can_be_the_strongest_controller():
+    from study.report_protocol import (
+        EXACT_ALLOCATOR_TWINS,
+        NEAREST_CONTROLLER,
+        strongest_controller,
+    )
+
+    exact = "nearest-node controller (exact allocator)"
+    assert EXACT_ALLOCATOR_TWINS[exact] == NEAREST_CONTROLLER
+    table = _table(75.0, 70.0, 90.0)
+    table[(NEAREST_CONTROLLER, "rush", "net_profit")] = (82.0, 0.0, 0.0)
+    table[(exact, "rush", "net_profit")] = (84.0, 0.0, 0.0)
+    methods = ["BC", "greedy controller (tuned)", NEAREST_CONTROLLER, exact, REFERENCE_METHOD]
+    assert strongest_controller(methods, table, "rush") == exact
+    # A study that does not fly the twin is not measured against it.
+    assert strongest_controller(methods[:3], table, "rush") == NEAREST_CONTROLLER
