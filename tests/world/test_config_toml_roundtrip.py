@@ -155,7 +155,8 @@ def _sub_tables(table: dict[str, Any]) -> st.SearchStrategy[dict[str, Any]]:
 
 
 SCORES = {"auv.assignment": "scores", "auv.action_frame": "target"}
-NEEDS_SCORES = "nearest-node controller"  # its check refuses the allocator mode
+# their check refuses the allocator mode
+NEEDS_SCORES = {"nearest-node controller", "nearest-node controller (exact allocator)"}
 
 
 ALNUM = string.ascii_letters + string.digits
@@ -168,7 +169,7 @@ def study_fields(draw: st.DrawFn) -> dict[str, Any]:
     """Fields ``load_study`` accepts (a scenario must allow every method: the scores mode
     comes with the controller that needs it)."""
     scores = draw(st.booleans())
-    methods = [m for m in method_names() if scores or m != NEEDS_SCORES]
+    methods = [m for m in method_names() if scores or m not in NEEDS_SCORES]
     mixtures = draw(st.lists(st.sampled_from(list(MIXTURES)), unique=True, max_size=3))
     stages = draw(_sub_tables(_quick_stages()))
     if mixtures:  # the ladder replaces the dataset stage's one mixture
