@@ -101,7 +101,9 @@ under scores an AUV on its way keeps its node, and its scores choose only while 
 target (at the start, after its repair). In v5 the LNS plan kept its row 0 on 98% of its steps,
 and the learners trained on it kept it on all of them, missing the 2% where the plan changes
 its mind (docs/experiment-log.md, "Where the learners leave the plan"); with a choice only
-where one is due, no mid-way switch can be taken by mistake, and none is left to miss.
+where one is due, no mid-way switch can be taken by mistake, and none is left to miss. On
+validation episodes it did not pay: the plan lost more than the learners gained (no preset
+uses it; docs/experiment-log.md, "A choice only where one is due").
 """
 
 from __future__ import annotations
